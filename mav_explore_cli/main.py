@@ -1,0 +1,19 @@
+"""`mav-explore`: the user's command line (benchmarks, demo, and the subcommands later work adds)."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="mav-explore", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+    from mav_explore_cli import bench, demo
+    bench.add_parser(commands)
+    demo.add_parser(commands)
+    args = parser.parse_args(argv)
+    return int(args.run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

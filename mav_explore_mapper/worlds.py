@@ -1,0 +1,201 @@
+"""Ground-truth 2D worlds: the thesis' sliced primitives, indoor floors of rooms, and ROS map_server maps.
+
+A world is a boolean grid at the mapper's voxel size, True where the robot cannot be. Every world is closed by a
+one-cell frame, so rays and moves never leave the grid.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mav_explore_mapper.ros_maps import load_map_yaml, resample_occupancy
+
+
+class WorldSpecError(ValueError):
+    """A world spec that names no known kind, has bad options, or points at an unreadable map."""
+
+
+@dataclass(frozen=True)
+class World:
+    occupied: np.ndarray  # bool, rows = y, columns = x
+    resolution: float  # metres per cell
+    origin: tuple[float, float]  # world position of the corner of cell (0, 0)
+    spec: str
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.occupied.shape
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        return self.occupied.shape[1] * self.resolution, self.occupied.shape[0] * self.resolution
+
+
+def close_with_frame(occupied: np.ndarray) -> np.ndarray:
+    occupied = occupied.copy()
+    occupied[[0, -1], :] = True
+    occupied[:, [0, -1]] = True
+    return occupied
+
+
+def _cell_centres(shape: tuple[int, int], resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    ys = (np.arange(shape[0]) + 0.5) * resolution
+    xs = (np.arange(shape[1]) + 0.5) * resolution
+    return xs, ys
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """A uniformly random 3D rotation (from a random unit quaternion)."""
+    q = rng.normal(size=4)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def primitives_world(seed: int, resolution: float = 0.2, width: float = 100.0, height: float = 40.0,
+                     box_height: float = 4.0, slice_height: float = 1.5, max_objects: int = 100) -> World:
+    """Cylinders, spheres and cubes of random size, position and 3D orientation in a box, sliced at one height.
+
+    Each kind gets between max_objects/2 and max_objects objects; a shape blocks a cell when the cell centre at
+    slice_height lies inside it.
+    """
+    rng = np.random.default_rng(seed)
+    shape = (int(round(height / resolution)), int(round(width / resolution)))
+    occupied = np.zeros(shape, dtype=bool)
+    xs, ys = _cell_centres(shape, resolution)
+
+    def rasterise(centre: np.ndarray, reach: float, inside) -> None:
+        if abs(centre[2] - slice_height) > reach:
+            return
+        c0, c1 = np.searchsorted(xs, [centre[0] - reach, centre[0] + reach])
+        r0, r1 = np.searchsorted(ys, [centre[1] - reach, centre[1] + reach])
+        if c0 >= c1 or r0 >= r1:
+            return
+        gx, gy = np.meshgrid(xs[c0:c1], ys[r0:r1])
+        rel = np.stack([gx - centre[0], gy - centre[1], np.full_like(gx, slice_height - centre[2])], axis=-1)
+        occupied[r0:r1, c0:c1] |= inside(rel)
+
+    def random_centre() -> np.ndarray:
+        return rng.uniform([0.0, 0.0, 0.0], [width, height, box_height])
+
+    low = max_objects // 2
+    for _ in range(rng.integers(low, max_objects + 1)):  # cylinders
+        centre, axis = random_centre(), _random_rotation(rng)[:, 2]
+        radius, half_length = rng.uniform(0.2, 1.0), rng.uniform(0.5, 3.0)
+
+        def inside_cylinder(rel, axis=axis, radius=radius, half_length=half_length):
+            along = rel @ axis
+            radial = np.linalg.norm(rel - along[..., None] * axis, axis=-1)
+            return (np.abs(along) <= half_length) & (radial <= radius)
+        rasterise(centre, math.hypot(radius, half_length), inside_cylinder)
+    for _ in range(rng.integers(low, max_objects + 1)):  # spheres
+        centre, radius = random_centre(), rng.uniform(0.3, 2.0)
+        rasterise(centre, radius, lambda rel, radius=radius: np.linalg.norm(rel, axis=-1) <= radius)
+    for _ in range(rng.integers(low, max_objects + 1)):  # cubes
+        centre, rotation, half_side = random_centre(), _random_rotation(rng), rng.uniform(0.25, 1.5)
+        rasterise(centre, half_side * math.sqrt(3.0),
+                  lambda rel, rotation=rotation, half_side=half_side:
+                  np.abs(rel @ rotation).max(axis=-1) <= half_side)
+    return World(close_with_frame(occupied), resolution, (0.0, 0.0), f"primitives:seed={seed}")
+
+
+def rooms_world(seed: int, resolution: float = 0.2, width: float = 40.0, height: float = 25.0,
+                min_room: float = 3.0, door_width: float = 1.2, corridor_width: float = 2.0) -> World:
+    """An indoor floor: a corridor through the middle, rooms partitioned off on both sides, doors in every wall."""
+    rng = np.random.default_rng(seed)
+    shape = (int(round(height / resolution)), int(round(width / resolution)))
+    occupied = np.zeros(shape, dtype=bool)
+    door = max(1, int(round(door_width / resolution)))
+    min_cells = int(round(min_room / resolution))
+
+    def wall_with_door(r0: int, c0: int, r1: int, c1: int, vertical: bool, doors: int = 1) -> None:
+        """A one-cell wall from (r0, c0) to (r1, c1) inclusive, with `doors` openings of the door width."""
+        if vertical:
+            occupied[r0:r1 + 1, c0] = True
+            length, start = r1 - r0 + 1, r0
+        else:
+            occupied[r0, c0:c1 + 1] = True
+            length, start = c1 - c0 + 1, c0
+        for _ in range(doors):
+            if length <= door + 2:
+                continue
+            at = start + 1 + int(rng.integers(0, length - door - 1))
+            if vertical:
+                occupied[at:at + door, c0] = False
+            else:
+                occupied[r0, at:at + door] = False
+
+    def split(r0: int, c0: int, r1: int, c1: int, depth: int) -> None:
+        """Binary space partition of the interior [r0, r1) x [c0, c1) into rooms."""
+        h, w = r1 - r0, c1 - c0
+        can_rows, can_cols = h >= 2 * min_cells + 1, w >= 2 * min_cells + 1
+        if depth > 6 or not (can_rows or can_cols) or (depth > 1 and rng.random() < 0.15):
+            return
+        if can_cols and (not can_rows or w >= h):
+            at = int(rng.integers(c0 + min_cells, c1 - min_cells))
+            wall_with_door(r0, at, r1 - 1, at, vertical=True)
+            split(r0, c0, r1, at, depth + 1)
+            split(r0, at + 1, r1, c1, depth + 1)
+        else:
+            at = int(rng.integers(r0 + min_cells, r1 - min_cells))
+            wall_with_door(at, c0, at, c1 - 1, vertical=False)
+            split(r0, c0, at, c1, depth + 1)
+            split(at + 1, c0, r1, c1, depth + 1)
+
+    rows, cols = shape
+    corridor = int(round(corridor_width / resolution))
+    low = rows // 2 - corridor // 2
+    high = low + corridor + 1
+    # A corridor along the floor; its walls have a door every couple of rooms, so both sides connect to it,
+    # and every wall of the partition below has a door of its own, so the whole floor is connected.
+    doors_per_wall = max(1, int(width // (2 * min_room)))
+    wall_with_door(low, 0, low, cols - 1, vertical=False, doors=doors_per_wall)
+    wall_with_door(high, 0, high, cols - 1, vertical=False, doors=doors_per_wall)
+    split(0, 0, low, cols, 0)
+    split(high + 1, 0, rows, cols, 0)
+    return World(close_with_frame(occupied), resolution, (0.0, 0.0), f"rooms:seed={seed}")
+
+
+def map_world(path: str, resolution: float = 0.2) -> World:
+    """A ROS map_server map; unknown pixels (the inside of walls and shelves in SLAM maps) block like walls."""
+    loaded = load_map_yaml(path)
+    occupied = resample_occupancy(loaded, resolution)
+    return World(close_with_frame(occupied), resolution, loaded.origin, f"map:{path}")
+
+
+def _parse_options(kind: str, text: str) -> dict[str, float]:
+    options: dict[str, float] = {}
+    for item in filter(None, text.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise WorldSpecError(f"world spec '{kind}:{text}': option '{item}' is not key=value")
+        try:
+            options[key.strip()] = float(value)
+        except ValueError as exc:
+            raise WorldSpecError(f"world spec '{kind}:{text}': option '{key}' is not a number") from exc
+    return options
+
+
+def make_world(spec: str, resolution: float = 0.2) -> World:
+    """Build the world named by a spec: 'primitives:seed=7', 'rooms:seed=3,width=30', 'map:PATH.yaml'."""
+    kind, _, rest = spec.partition(":")
+    if kind == "map":
+        if not rest:
+            raise WorldSpecError("world spec 'map:' needs a path to a map_server YAML file")
+        return map_world(rest, resolution)
+    builders = {"primitives": primitives_world, "rooms": rooms_world}
+    if kind not in builders:
+        raise WorldSpecError(f"unknown world kind '{kind}' in spec '{spec}' (known: primitives, rooms, map)")
+    options = _parse_options(kind, rest)
+    seed = int(options.pop("seed", 0))
+    integer_options = {"max_objects"}
+    kwargs = {k: int(v) if k in integer_options else v for k, v in options.items()}
+    try:
+        return builders[kind](seed, resolution=resolution, **kwargs)
+    except TypeError as exc:
+        raise WorldSpecError(f"world spec '{spec}': {exc}") from exc

@@ -1,0 +1,29 @@
+"""The ament_python package `mav_explore`: the mapper and RL cores and their ROS nodes."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "mav_explore"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=["mav_explore_mapper*", "mav_explore_rl*", "mav_explore_cli*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="mav_explore maintainers",
+    maintainer_email="maintainers@mav-explore.dev",
+    description="2D MAV exploration with deep reinforcement learning on ROS 2 Jazzy",
+    license="MIT",
+    entry_points={
+        "console_scripts": [
+            "mapper_node = mav_explore_mapper.mapper_node:main",
+            "mav-explore = mav_explore_cli.main:main",
+        ],
+    },
+)
