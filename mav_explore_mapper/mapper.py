@@ -73,6 +73,7 @@ class Mapper:
         self.config = config or MapperConfig()
         self.pad = self.config.submap_size // 2 + 2
         self.prepared: PreparedWorld | None = None
+        self._live_origin = (0.0, 0.0)
         self.episode_id = 0
         self.step_id = 0
         self._rng = np.random.default_rng(0)
@@ -101,7 +102,7 @@ class Mapper:
         r, c = self.prepared.spawn_cells[self._rng.integers(len(self.prepared.spawn_cells))]
         res = self.config.resolution
         self._position = np.array([(c + 0.5) * res, (r + 0.5) * res])
-        self._heading = int(self._rng.integers(4))
+        self._yaw = ACTION_YAWS[int(self._rng.integers(4))]
         self.episode_id += 1
         self.step_id = 0
         counters = raycast.new_counters()
@@ -145,7 +146,7 @@ class Mapper:
         clearance = raycast.path_clearance(self.prepared.clearance, self.config.resolution,
                                            self._position[0], self._position[1], target[0], target[1], samples)
         collision = clearance < self.config.robot_radius + self.config.collision_margin
-        self._heading = action
+        self._yaw = ACTION_YAWS[action]
         counters = raycast.new_counters()
         if not collision:
             self._sweep(self._position, target, counters)
@@ -153,6 +154,52 @@ class Mapper:
         self._scan(counters)
         self.step_id = self.step_id + 1 if step_id is None else int(step_id)
         return self._finish(self.step_id, counters, collision=bool(collision))
+
+    # ---------------------------------------------------------------------------------------------------- live data
+    def start_live(self, width_m: float, height_m: float, origin: tuple[float, float]) -> None:
+        """Map another stack's scans on an empty grid of the given extent instead of a simulated world."""
+        res = self.config.resolution
+        self.prepared = None
+        self._live_origin = (float(origin[0]), float(origin[1]))
+        self._live_shape = (int(round(height_m / res)), int(round(width_m / res)))
+        self._start_map(self._live_shape, None)
+        self._position = np.array([0.5 * width_m, 0.5 * height_m])
+        self._yaw = 0.0
+        self.episode_id += 1
+        self.step_id = 0
+
+    def integrate_scan(self, x: float, y: float, yaw: float, ranges: np.ndarray, angle_min: float,
+                       angle_increment: float, range_min: float, range_max: float) -> StepOutput:
+        """Integrate a laser scan taken at a pose (world frame); refuses bad input before changing anything.
+
+        +inf is REP 117's 'no return within range' and clears up to the range; NaN ranges are refused.
+        """
+        ranges = np.asarray(ranges, dtype=np.float64)
+        if self.prepared is not None:
+            raise CommandError("integrate_scan needs live mode (start_live)")
+        if not all(math.isfinite(v) for v in (x, y, yaw, angle_min, angle_increment, range_min, range_max)):
+            raise CommandError("scan pose or angles are not finite")
+        if ranges.ndim != 1 or ranges.size == 0:
+            raise CommandError("scan has no ranges")
+        if np.isnan(ranges).any():
+            raise CommandError(f"scan has {int(np.isnan(ranges).sum())} NaN ranges of {ranges.size}")
+        res, (ox, oy) = self.config.resolution, self._live_origin
+        position = np.array([x - ox, y - oy])
+        rows, cols = self._live_shape
+        if not (0.0 <= position[0] < cols * res and 0.0 <= position[1] < rows * res):
+            raise CommandError(f"pose ({x:.2f}, {y:.2f}) is outside the live map")
+        reach = min(range_max, self.config.max_range)
+        hits = (ranges >= range_min) & (ranges < reach)
+        ranges = np.where(hits, ranges, np.where(ranges < range_min, np.nan, reach))
+        angles = yaw + angle_min + np.arange(ranges.size) * angle_increment
+        counters = raycast.new_counters()
+        self._sweep(self._position, position, counters)
+        self._position, self._yaw = position, float(yaw)
+        self._integrate(angles, ranges, hits, counters)
+        r = int(position[1] / res) + self.pad
+        c = int(position[0] / res) + self.pad
+        collision = bool(self.esdf[r, c] < self.config.robot_radius + self.config.collision_margin)
+        return self._finish(self.step_id, counters, collision=collision)
 
     def _sweep(self, start: np.ndarray, end: np.ndarray, counters: np.ndarray) -> None:
         cfg = self.config
@@ -163,7 +210,7 @@ class Mapper:
     def _scan(self, counters: np.ndarray) -> None:
         """Simulate the depth slice against the true world, add its noise, integrate it."""
         cfg = self.config
-        angles = ACTION_YAWS[self._heading] + self._ray_offsets
+        angles = self._yaw + self._ray_offsets
         ranges, hits = np.empty(angles.size), np.empty(angles.size, dtype=bool)
         raycast.simulate_scan(self.prepared.world.occupied, cfg.resolution, self._position[0], self._position[1],
                               angles, cfg.max_range, self._rng.standard_normal(angles.size),
@@ -207,7 +254,7 @@ class Mapper:
     @property
     def pose(self) -> tuple[float, float, float]:
         ox, oy = self.origin
-        return (ox + float(self._position[0]), oy + float(self._position[1]), ACTION_YAWS[self._heading])
+        return (ox + float(self._position[0]), oy + float(self._position[1]), self._yaw)
 
     @property
     def origin(self) -> tuple[float, float]:

@@ -1,0 +1,116 @@
+"""Conversions between the mapper core's outputs and ROS messages, filled from numpy buffers.
+
+Array fields are built with array.array.frombytes: assigning a numpy array to a float32[] field makes the
+generated setter check every element (~1 ms for a 128x128 submap), a typed array is taken as it is (~5 us).
+"""
+from __future__ import annotations
+
+import array
+import math
+
+import numpy as np
+from geometry_msgs.msg import Pose, PoseStamped
+from mav_explore_msgs.msg import LocalMap, StepResult
+from nav_msgs.msg import OccupancyGrid
+from std_msgs.msg import Header
+
+from mav_explore_mapper.mapper import FREE, OCCUPIED, StepOutput
+
+FRAME_ID = "map"
+
+
+def typed_array(values: np.ndarray, typecode: str) -> array.array:
+    out = array.array(typecode)
+    out.frombytes(np.ascontiguousarray(values).tobytes())
+    return out
+
+
+def pose_message(x: float, y: float, yaw: float) -> Pose:
+    pose = Pose()
+    pose.position.x, pose.position.y = float(x), float(y)
+    pose.orientation.z, pose.orientation.w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+    return pose
+
+
+def yaw_of(pose: Pose) -> float:
+    q = pose.orientation
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def local_map_message(output: StepOutput, resolution: float, header: Header) -> LocalMap:
+    msg = LocalMap()
+    msg.header = header
+    msg.resolution = float(resolution)
+    msg.height, msg.width = (int(n) for n in output.esdf.shape)
+    msg.origin.x, msg.origin.y = (float(v) for v in output.submap_origin)
+    msg.esdf = typed_array(output.esdf.astype(np.float32, copy=False).ravel(), "f")
+    msg.occupancy = typed_array(output.occupancy.astype(np.uint8, copy=False).ravel(), "B")
+    return msg
+
+
+def step_result_message(output: StepOutput, episode_id: int, resolution: float, header: Header) -> StepResult:
+    msg = StepResult()
+    msg.header = header
+    msg.episode_id = int(episode_id)
+    msg.step_id = int(output.step_id)
+    msg.submap = local_map_message(output, resolution, header)
+    msg.new_voxels = int(output.new_voxels)
+    msg.collision = bool(output.collision)
+    msg.pose = pose_message(*output.pose)
+    msg.known_voxels = int(output.known_voxels)
+    msg.coverage = float(output.coverage)
+    return msg
+
+
+def error_result_message(step_id: int, episode_id: int, error: str, pose: tuple[float, float, float] | None,
+                         header: Header) -> StepResult:
+    """A refusal: the step id it answers, why, and the unchanged pose; the submap is left empty."""
+    msg = StepResult()
+    msg.header = header
+    msg.submap.header = header
+    msg.episode_id = int(episode_id)
+    msg.step_id = int(step_id)
+    msg.error = error
+    msg.coverage = float("nan")
+    if pose is not None:
+        msg.pose = pose_message(*pose)
+    return msg
+
+
+def step_output_from_message(msg: StepResult) -> StepOutput:
+    """The core's view of a StepResult received over ROS; ValueError when its submap is malformed."""
+    submap = msg.submap
+    rows, cols = int(submap.height), int(submap.width)
+    esdf = np.frombuffer(submap.esdf, dtype=np.float32)
+    occupancy = np.frombuffer(submap.occupancy, dtype=np.uint8)
+    if rows * cols == 0 or esdf.size != rows * cols or occupancy.size != rows * cols:
+        raise ValueError(f"step_result submap is {cols}x{rows} cells but carries {esdf.size} ESDF and "
+                         f"{occupancy.size} occupancy values")
+    return StepOutput(
+        step_id=int(msg.step_id), esdf=esdf.reshape(rows, cols), occupancy=occupancy.reshape(rows, cols),
+        submap_origin=(submap.origin.x, submap.origin.y), new_voxels=int(msg.new_voxels),
+        collision=bool(msg.collision), pose=(msg.pose.position.x, msg.pose.position.y, yaw_of(msg.pose)),
+        known_voxels=int(msg.known_voxels), coverage=float(msg.coverage))
+
+
+def occupancy_grid_message(state: np.ndarray, origin: tuple[float, float], resolution: float,
+                           header: Header) -> OccupancyGrid:
+    """nav_msgs/OccupancyGrid of the known map: -1 unknown, 0 free, 100 occupied."""
+    grid = OccupancyGrid()
+    grid.header = header
+    grid.info.resolution = float(resolution)
+    grid.info.height, grid.info.width = (int(n) for n in state.shape)
+    grid.info.origin.position.x, grid.info.origin.position.y = (float(v) for v in origin)
+    grid.info.origin.orientation.w = 1.0
+    values = np.full(state.shape, -1, dtype=np.int8)
+    values[state == FREE] = 0
+    values[state == OCCUPIED] = 100
+    grid.data = typed_array(values.ravel(), "b")
+    return grid
+
+
+def pose_stamped_message(pose: tuple[float, float, float], header: Header) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header = header
+    msg.pose = pose_message(*pose)
+    return msg

@@ -1,0 +1,56 @@
+"""What every mav_explore node shares: a main() that exits cleanly on SIGINT and SIGTERM, and parameters
+declared with descriptions and ranges."""
+from __future__ import annotations
+
+import sys
+from typing import Any, Callable
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+
+class StartupError(RuntimeError):
+    """A node cannot start with the parameters it was given; the message names the parameter."""
+
+
+def declare(node: Node, name: str, default: Any, description: str, low: float | None = None,
+            high: float | None = None) -> Any:
+    """Declare a parameter with its description and range; raise StartupError naming it when refused."""
+    descriptor = ParameterDescriptor(description=description)
+    if low is not None and high is not None:
+        if isinstance(default, int) and not isinstance(default, bool):
+            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high))]
+        descriptor.additional_constraints = f"within [{low}, {high}]"
+    try:
+        return node.declare_parameter(name, default, descriptor).value
+    except ParameterException as exc:
+        allowed = f" (allowed: [{low}, {high}])" if low is not None else ""
+        raise StartupError(f"parameter '{name}' refused: {exc}{allowed}") from exc
+
+
+def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Build a node and spin it until SIGINT/SIGTERM or shutdown; always destroy it and shut rclpy down.
+
+    rclpy's default signal handlers turn both signals into a shutdown that ends spin(). A StartupError ends the
+    process with exit code 2 and its message on stderr.
+    """
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except StartupError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
