@@ -36,8 +36,8 @@ def declare(node: Node, name: str, default: Any, description: str, low: float | 
 def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Build a node and spin it until SIGINT/SIGTERM or shutdown; always destroy it and shut rclpy down.
 
-    rclpy's default signal handlers turn both signals into a shutdown that ends spin(). A StartupError ends the
-    process with exit code 2 and its message on stderr.
+    rclpy's default signal handlers turn both signals into a shutdown that ends spin() (or whatever the node was
+    doing while it was being built). A StartupError ends the process with exit code 2 and its message on stderr.
     """
     rclpy.init(args=sys.argv if args is None else args)
     node = None
@@ -49,6 +49,11 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> int
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # A signal during construction shuts the context down under the node's feet: then it is an exit, not a
+        # failure.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

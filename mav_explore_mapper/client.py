@@ -1,0 +1,84 @@
+"""A lockstep client of a running mapper_node: every command is paired with the StepResult of its step id, and
+every wait is on the graph or on messages, with a deadline and an error naming what did not answer."""
+from __future__ import annotations
+
+import time
+
+import rclpy
+from mav_explore_msgs.msg import ActionCommand, StepResult
+from mav_explore_msgs.srv import ResetEpisode
+from rclpy.node import Node
+
+from mav_explore_mapper.mapper_node import LOCKSTEP_QOS
+
+
+class MapperUnavailable(RuntimeError):
+    """The mapper did not answer in time (absent, dead or stuck); the message names the topic or service."""
+
+
+class MapperClient:
+    def __init__(self, node: Node, namespace: str = "", timeout: float = 10.0):
+        self.node = node
+        self.timeout = timeout
+        prefix = namespace.rstrip("/") + "/" if namespace else ""
+        self.action_topic, self.result_topic, self.reset_service = (
+            f"{prefix}action", f"{prefix}step_result", f"{prefix}reset")
+        self._action_pub = node.create_publisher(ActionCommand, self.action_topic, LOCKSTEP_QOS)
+        self._results: dict[int, StepResult] = {}
+        self._subscription = node.create_subscription(StepResult, self.result_topic, self._on_result, LOCKSTEP_QOS)
+        self._reset_client = node.create_client(ResetEpisode, self.reset_service)
+        self.next_step_id = 1
+
+    def close(self) -> None:
+        self.node.destroy_publisher(self._action_pub)
+        self.node.destroy_subscription(self._subscription)
+        self.node.destroy_client(self._reset_client)
+
+    def _on_result(self, msg: StepResult) -> None:
+        self._results[msg.step_id] = msg
+
+    def _spin_until(self, condition, what: str, timeout: float | None) -> None:
+        deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
+        while not condition():
+            if time.monotonic() > deadline:
+                raise MapperUnavailable(f"no answer on {what} within {self.timeout if timeout is None else timeout} s"
+                                        " (is mapper_node running in this ROS domain and namespace?)")
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+
+    def wait_ready(self, timeout: float | None = None) -> None:
+        """Until the mapper's reset service, its action subscription and its step_result publisher are matched."""
+        self._spin_until(lambda: self._reset_client.service_is_ready()
+                         and self._action_pub.get_subscription_count() > 0
+                         and self._subscription.get_publisher_count() > 0,
+                         f"'{self.reset_service}' / '{self.action_topic}' / '{self.result_topic}'", timeout)
+
+    def reset(self, seed: int = -1, world: str = "", timeout: float | None = None) -> ResetEpisode.Response:
+        if not self._reset_client.service_is_ready():
+            self.wait_ready(timeout)
+        future = self._reset_client.call_async(ResetEpisode.Request(seed=int(seed), world=world))
+        self._spin_until(future.done, f"service '{self.reset_service}'", timeout)
+        response = future.result()
+        if response is None:
+            raise MapperUnavailable(f"service '{self.reset_service}' failed: {future.exception()}")
+        self._results.clear()
+        self.next_step_id = 1
+        return response
+
+    def send(self, action: int, magnitude: float = 0.0, step_id: int | None = None) -> int:
+        """Publish one command; returns its step id."""
+        step_id = self.next_step_id if step_id is None else int(step_id)
+        self.next_step_id = max(self.next_step_id, step_id + 1)
+        self._action_pub.publish(ActionCommand(step_id=step_id, action=int(action), magnitude=float(magnitude)))
+        return step_id
+
+    def wait_result(self, step_id: int, timeout: float | None = None) -> StepResult:
+        self._spin_until(lambda: step_id in self._results, f"topic '{self.result_topic}' for step {step_id}",
+                         timeout)
+        result = self._results.pop(step_id)
+        for old in [k for k in self._results if k < step_id]:
+            del self._results[old]
+        return result
+
+    def step(self, action: int, magnitude: float = 0.0, step_id: int | None = None,
+             timeout: float | None = None) -> StepResult:
+        return self.wait_result(self.send(action, magnitude, step_id), timeout)

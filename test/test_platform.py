@@ -1,0 +1,146 @@
+"""The platform: executables where `ros2 run` looks, message round trips between processes, colcon discovery,
+clean exits on signals, and DDS traffic that never leaves loopback."""
+from __future__ import annotations
+
+import ipaddress
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+from importlib.metadata import distribution
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import REPO, ros2_run_path, wait_until
+
+PEER = [sys.executable, str(Path(__file__).with_name("echo_peer.py"))]
+
+
+def console_scripts() -> list[str]:
+    return sorted(e.name for e in distribution("mav_explore").entry_points if e.group == "console_scripts")
+
+
+def node_executables() -> list[str]:
+    return [name for name in console_scripts() if name.endswith("_node")]
+
+
+def test_every_executable_is_where_ros2_run_looks_and_runs():
+    from ament_index_python.packages import get_package_share_directory, get_packages_with_prefixes
+    packages = get_packages_with_prefixes()
+    assert {"mav_explore", "mav_explore_msgs"} <= set(packages)
+    assert Path(get_package_share_directory("mav_explore"), "package.xml").is_file()
+    assert "mapper_node" in console_scripts() and "mav-explore" in console_scripts()
+    for name in console_scripts():
+        path = ros2_run_path(name)
+        assert Path(path).resolve() == Path(sys.executable).with_name(name).resolve()
+    help_text = subprocess.run([ros2_run_path("mav-explore"), "--help"], capture_output=True, text=True, check=True)
+    assert "bench" in help_text.stdout
+
+
+def test_nodes_run_from_the_ament_index(start_node, ros):
+    for name in node_executables():
+        process = start_node(name)
+        assert process.proc.poll() is None
+
+
+def filled(kind, rng):
+    """A message of `kind` with every field set to something other than its default."""
+    from mav_explore_msgs.msg import ActionCommand, LocalMap, StepResult
+    if kind is LocalMap:
+        msg = LocalMap(resolution=0.2, width=4, height=3)
+        msg.header.frame_id = "map"
+        msg.origin.x, msg.origin.y = -1.5, 2.25
+        msg.esdf = rng.normal(size=12).astype(np.float32).tolist()
+        msg.occupancy = rng.integers(0, 3, size=12).astype(np.uint8).tolist()
+        return msg
+    if kind is ActionCommand:
+        return ActionCommand(step_id=2**40 + 3, action=ActionCommand.LEFT, magnitude=0.75)
+    msg = StepResult(episode_id=7, step_id=11, new_voxels=42, collision=True, known_voxels=1000, coverage=0.5,
+                     error="none")
+    msg.submap = filled(LocalMap, rng)
+    msg.pose.position.x, msg.pose.orientation.w = 3.5, 1.0
+    return msg
+
+
+def fields_equal(a, b) -> bool:
+    if hasattr(a, "get_fields_and_field_types"):
+        return all(fields_equal(getattr(a, f), getattr(b, f)) for f in a.get_fields_and_field_types())
+    if isinstance(a, float):
+        # float32 fields come back rounded to float32
+        return math.isnan(b) if math.isnan(a) else math.isclose(a, b, rel_tol=1e-7)
+    return list(a) == list(b) if hasattr(a, "__len__") and not isinstance(a, str) else a == b
+
+
+def test_every_message_and_service_round_trips_through_another_process(start_node, ros):
+    from mav_explore_msgs.msg import ActionCommand, LocalMap, StepResult
+    from mav_explore_msgs.srv import ResetEpisode
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    start_node("echo_peer", command=PEER)
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    rng = np.random.default_rng(5)
+    assert (LocalMap.UNKNOWN, LocalMap.FREE, LocalMap.OCCUPIED) == (0, 1, 2)
+    assert (ActionCommand.UP, ActionCommand.DOWN, ActionCommand.RIGHT, ActionCommand.LEFT) == (0, 1, 2, 3)
+    for kind in (LocalMap, ActionCommand, StepResult):
+        name = kind.__name__
+        received = []
+        sub = ros.create_subscription(kind, f"roundtrip/{name}/echo", received.append, qos)
+        pub = ros.create_publisher(kind, f"roundtrip/{name}", qos)
+        wait_until(lambda: pub.get_subscription_count() and sub.get_publisher_count(), 20, f"{name} peers",
+                   spin_node=ros)
+        sent = filled(kind, rng)
+        pub.publish(sent)
+        wait_until(lambda: received, 10, f"{name} echo", spin_node=ros)
+        assert fields_equal(sent, received[0]), name
+        ros.destroy_subscription(sub)
+        ros.destroy_publisher(pub)
+    client = ros.create_client(ResetEpisode, "roundtrip/reset")
+    wait_until(client.service_is_ready, 20, "roundtrip/reset", spin_node=ros)
+    future = client.call_async(ResetEpisode.Request(seed=9, world="rooms:seed=3"))
+    wait_until(future.done, 10, "reset response", spin_node=ros)
+    response = future.result()
+    assert (response.success, response.message, response.initial.step_id) == (True, "9:rooms:seed=3", 9)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_every_node_exits_within_3_s_of_a_signal(start_node, sig):
+    for name in node_executables():
+        process = start_node(name)
+        seconds = process.stop(sig, timeout=3.0)
+        assert seconds <= 3.0, f"{name} did not exit within 3 s of {sig.name}"
+        assert process.proc.returncode in (0, -sig), f"{name} exited with {process.proc.returncode}"
+
+
+def test_dds_traffic_stays_on_loopback(start_node, ros, tmp_path):
+    """Every datagram the mapper sends, discovery included, goes to 127.0.0.0/8 or ::1."""
+    from mav_explore_mapper.client import MapperClient
+    if shutil.which("strace") is None:
+        pytest.fail("strace is missing: `make setup` installs it")
+    log = tmp_path / "strace.log"
+    process = start_node("mapper_node", prefix=["strace", "-f", "-e", "trace=sendto,sendmsg,sendmmsg", "-o",
+                                                 str(log)])
+    client = MapperClient(ros)
+    client.wait_ready(20)
+    client.reset(seed=1)
+    for action in range(4):
+        assert client.step(action).error == ""
+    process.stop()
+    text = log.read_text()
+    v4 = re.findall(r'inet_addr\("([0-9.]+)"\)', text)
+    v6 = re.findall(r'inet_pton\(AF_INET6, "([0-9a-f:.]+)"', text)
+    assert v4, "strace saw no IPv4 datagrams: the capture did not work"
+    outside = {a for a in v4 + v6 if not ipaddress.ip_address(a).is_loopback}
+    assert not outside, f"DDS sent to addresses off this machine: {sorted(outside)}"
+
+
+def test_colcon_discovers_both_packages_in_dependency_order(tmp_path):
+    colcon = Path(sys.executable).with_name("colcon")
+    result = subprocess.run([str(colcon), "list", "--paths", ".", "mav_explore_msgs", "--topological-order"],
+                            cwd=REPO, capture_output=True, text=True, env={**os.environ, "COLCON_LOG_PATH": str(tmp_path)})
+    assert result.returncode == 0, result.stderr
+    rows = [line.split("\t") for line in result.stdout.strip().splitlines()]
+    assert [(name, kind) for name, _, kind in rows] == [("mav_explore_msgs", "(ros.ament_cmake)"),
+                                                      ("mav_explore", "(ros.ament_python)")]
