@@ -15,9 +15,18 @@ import numpy as np
 def signed_distance(occupied: np.ndarray, resolution: float, max_distance: float) -> np.ndarray:
     """The exact truncated ESDF of a boolean obstacle grid (OpenCV's precise two-pass transform)."""
     free = np.ascontiguousarray(~occupied, dtype=np.uint8)
-    outside = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    inside = cv2.distanceTransform(1 - free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return np.clip((outside - inside) * resolution, -max_distance, max_distance).astype(np.float32)
+    limit = np.float32(max_distance / resolution + 1.0)
+    outside = _exact(cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE), limit)
+    inside = _exact(cv2.distanceTransform(1 - free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE), limit)
+    return np.clip((outside - inside) * np.float32(resolution), -max_distance, max_distance).astype(np.float32)
+
+
+def _exact(distance: np.ndarray, limit: np.float32) -> np.ndarray:
+    """OpenCV's precise transform differs between calls by an ulp or so (seen on this machine even on one
+    thread); distances between cell centres are square roots of integers, so snapping the square makes the
+    field exact and the same on every run."""
+    distance = np.minimum(distance, limit)
+    return np.sqrt(np.rint(distance * distance))
 
 
 def influence_cells(resolution: float, max_distance: float) -> int:

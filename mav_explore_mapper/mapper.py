@@ -91,17 +91,27 @@ class Mapper:
                              f"{self.config.resolution} m")
         self.prepared = PreparedWorld(world, self.config)
 
-    def reset(self, seed: int, world: World | None = None) -> StepOutput:
-        """New episode: forget the map, spawn at a random free reachable place, take a first scan."""
+    def reset(self, seed: int, world: World | None = None,
+              spawn: tuple[float, float] | None = None) -> StepOutput:
+        """New episode: forget the map, spawn at a random free reachable place (or at `spawn`, world frame),
+        take a first scan."""
         if world is not None:
             self.set_world(world)
         if self.prepared is None:
             raise ValueError("the mapper has no world yet")
         self._rng = np.random.default_rng(seed)
-        self._start_map(self.prepared.world.shape, self.prepared.reachable)
-        r, c = self.prepared.spawn_cells[self._rng.integers(len(self.prepared.spawn_cells))]
         res = self.config.resolution
-        self._position = np.array([(c + 0.5) * res, (r + 0.5) * res])
+        if spawn is None:
+            r, c = self.prepared.spawn_cells[self._rng.integers(len(self.prepared.spawn_cells))]
+            position = np.array([(c + 0.5) * res, (r + 0.5) * res])
+        else:
+            position = np.array(spawn, dtype=np.float64) - self.prepared.world.origin
+            clearance = raycast.path_clearance(self.prepared.clearance, res, *position, *position, 1)
+            if clearance < self.config.robot_radius + self.config.collision_margin:
+                raise ValueError(f"spawn {tuple(spawn)} has {clearance:.2f} m clearance, the robot needs "
+                                 f"{self.config.robot_radius + self.config.collision_margin:.2f} m")
+        self._start_map(self.prepared.world.shape, self.prepared.reachable)
+        self._position = position
         self._yaw = ACTION_YAWS[int(self._rng.integers(4))]
         self.episode_id += 1
         self.step_id = 0
