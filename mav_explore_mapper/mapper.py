@@ -74,6 +74,7 @@ class Mapper:
         self.pad = self.config.submap_size // 2 + 2
         self.prepared: PreparedWorld | None = None
         self._live_origin = (0.0, 0.0)
+        self._position: np.ndarray | None = None  # metres from the grid's corner; None before any episode
         self.episode_id = 0
         self.step_id = 0
         self._rng = np.random.default_rng(0)
@@ -136,7 +137,7 @@ class Mapper:
     # ----------------------------------------------------------------------------------------------------- stepping
     def validate_command(self, action: int, magnitude: float) -> float:
         """The move length for a command, or CommandError saying why it is refused."""
-        if self.prepared is None:
+        if self._position is None:
             raise CommandError("no episode: call reset first")
         if not isinstance(action, (int, np.integer)) or not 0 <= int(action) < 4:
             raise CommandError(f"unknown action {action!r}: expected 0 (up), 1 (down), 2 (right) or 3 (left)")
@@ -150,6 +151,8 @@ class Mapper:
     def step(self, action: int, magnitude: float = 0.0, step_id: int | None = None) -> StepOutput:
         """Move (unless the move collides), sweep the footprint, scan in the direction of the move, integrate."""
         length = self.validate_command(action, magnitude)
+        if self.prepared is None:
+            raise CommandError("step needs a simulated world; in live mode the robot's own controller moves")
         action = int(action)
         target = self._position + ACTION_DIRECTIONS[action] * length
         samples = max(2, int(math.ceil(length * PATH_SAMPLES_PER_M)) + 1)

@@ -156,8 +156,8 @@ class MapperNode(Node):
 
     def _refuse(self, step_id: int, error: str) -> None:
         self.get_logger().warning(f"command {step_id} refused: {error}")
-        pose = self.mapper.pose if self.mapper.prepared is not None or self.mode == "live" else None
-        self.step_pub.publish(conv.error_result_message(step_id, self.mapper.episode_id, error, pose, self._header()))
+        self.step_pub.publish(conv.error_result_message(step_id, self.mapper.episode_id, error, self.mapper.pose,
+                                                        self.mapper.known_voxels, self._header()))
 
     def _header(self) -> Header:
         return Header(stamp=self.get_clock().now().to_msg(), frame_id=conv.FRAME_ID)

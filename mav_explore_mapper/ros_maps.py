@@ -1,6 +1,7 @@
 """Reading ROS map_server maps (YAML + PGM/PNG) the way map_server does, and resampling them to the voxel size."""
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 
@@ -78,13 +79,16 @@ def load_map_yaml(path: str) -> LoadedMap:
 def resample_occupancy(loaded: LoadedMap, resolution: float) -> np.ndarray:
     """Blocked cells at `resolution`: True where the map is occupied or unknown.
 
-    Going coarser, a voxel is free only when it holds no blocking pixel, so a one-pixel wall stays a wall; a
-    voxel then blocks only what it overlaps, so a door loses at most one voxel on each side.
+    Voxel i covers the pixels from floor(i * k) on (k = voxel size / pixel size), so every pixel falls in exactly
+    one voxel: a voxel is free only when none of its pixels blocks, a one-pixel wall stays a wall, and a door
+    loses at most the voxels it shares with its frame. Going finer than the map, a voxel takes its pixel's value.
     """
-    blocked = (loaded.cells != FREE).astype(np.float32)
-    rows = max(1, int(round(blocked.shape[0] * loaded.resolution / resolution)))
-    cols = max(1, int(round(blocked.shape[1] * loaded.resolution / resolution)))
-    if resolution > loaded.resolution:
-        # INTER_AREA averages the pixels that a voxel covers: any blocking pixel makes the average positive.
-        return cv2.resize(blocked, (cols, rows), interpolation=cv2.INTER_AREA) > 1e-6
-    return cv2.resize(blocked, (cols, rows), interpolation=cv2.INTER_NEAREST) > 0.5
+    blocked = loaded.cells != FREE
+    k = resolution / loaded.resolution
+
+    def starts(pixels: int) -> np.ndarray:
+        count = max(1, int(math.ceil(pixels / k - 1e-9)))
+        return np.minimum(np.floor(np.arange(count) * k + 1e-9).astype(np.intp), pixels - 1)
+
+    rows = np.logical_or.reduceat(blocked, starts(blocked.shape[0]), axis=0)
+    return np.logical_or.reduceat(rows, starts(blocked.shape[1]), axis=1)

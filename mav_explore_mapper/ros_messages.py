@@ -63,14 +63,15 @@ def step_result_message(output: StepOutput, episode_id: int, resolution: float, 
 
 
 def error_result_message(step_id: int, episode_id: int, error: str, pose: tuple[float, float, float] | None,
-                         header: Header) -> StepResult:
-    """A refusal: the step id it answers, why, and the unchanged pose; the submap is left empty."""
+                         known_voxels: int, header: Header) -> StepResult:
+    """A refusal: the step id it answers, why, the unchanged pose and known count; the submap is left empty."""
     msg = StepResult()
     msg.header = header
     msg.submap.header = header
     msg.episode_id = int(episode_id)
     msg.step_id = int(step_id)
     msg.error = error
+    msg.known_voxels = int(known_voxels)
     msg.coverage = float("nan")
     if pose is not None:
         msg.pose = pose_message(*pose)
