@@ -1,6 +1,117 @@
-"""`mav-explore bench`: placeholder until the bench is written."""
+"""`mav-explore bench`: speed figures as JSON, with the machine they were measured on.
+
+Each benchmark is a function returning its keys; `--only` picks some by name. Nothing here is asserted in tests.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+
+def _time_core_steps(spec: str, steps: int, seed: int = 0, label: str = "") -> np.ndarray:
+    from mav_explore_mapper.mapper import Mapper
+    from mav_explore_mapper.worlds import make_world
+    mapper = Mapper()
+    mapper.reset(seed, make_world(spec))
+    actions = np.random.default_rng(seed).integers(0, 4, size=steps + 200)
+    for a in actions[:200]:  # compile and warm caches
+        mapper.step(int(a))
+    times = np.empty(steps)
+    for i in tqdm(range(steps), desc=label or spec, unit="step", leave=False):
+        start = time.perf_counter_ns()
+        mapper.step(int(actions[200 + i]))
+        times[i] = time.perf_counter_ns() - start
+    return times / 1e6
+
+
+def mapper_core(steps: int) -> dict:
+    """Core step (sensor + integration + ESDF + submap) on the thesis' default 100 m x 40 m world."""
+    ms = _time_core_steps("primitives:seed=1", steps, label="mapper core")
+    return {"mapper_steps_per_s": round(1000.0 / ms.mean(), 1),
+            "mapper_step_ms_mean": round(float(ms.mean()), 4),
+            "mapper_step_ms_p99": round(float(np.percentile(ms, 99)), 4)}
+
+
+def mapper_scaling(steps: int) -> dict:
+    """Step time on a 400 m x 400 m world over a 50 m x 50 m one, same object density as the default world."""
+    density = 100 / (100.0 * 40.0)
+    small = _time_core_steps(f"primitives:seed=2,width=50,height=50,max_objects={round(density * 2500)}",
+                             steps, label="50 m x 50 m")
+    large = _time_core_steps(f"primitives:seed=2,width=400,height=400,max_objects={round(density * 160000)}",
+                             steps, label="400 m x 400 m")
+    return {"mapper_step_ms_small_50m": round(float(small.mean()), 4),
+            "mapper_step_ms_large_400m": round(float(large.mean()), 4),
+            "mapper_step_ms_ratio_large_vs_small": round(float(large.mean() / small.mean()), 3)}
+
+
+def ros_lockstep(steps: int) -> dict:
+    """action -> step_result round trips to a mapper_node in another process."""
+    import rclpy
+    from rclpy.node import Node
+
+    from mav_explore_cli.processes import NodeProcess
+    from mav_explore_mapper.client import MapperClient
+    mapper = NodeProcess.ros2_run("mapper_node", ["-p", "world:=primitives:seed=1"], Path("/tmp"))
+    rclpy.init()
+    node = Node("mav_explore_bench")
+    try:
+        client = MapperClient(node, timeout=30.0)
+        client.wait_ready()
+        client.reset(seed=1)
+        actions = np.random.default_rng(1).integers(0, 4, size=steps + 100)
+        for a in actions[:100]:
+            client.step(int(a))
+        times = np.empty(steps)
+        for i in tqdm(range(steps), desc="ROS lockstep", unit="step", leave=False):
+            start = time.perf_counter_ns()
+            client.step(int(actions[100 + i]))
+            times[i] = time.perf_counter_ns() - start
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        mapper.stop()
+    ms = times / 1e6
+    return {"ros_env_steps_per_s": round(1000.0 / ms.mean(), 1),
+            "ros_env_step_ms_p50": round(float(np.percentile(ms, 50)), 3),
+            "ros_env_step_ms_p99": round(float(np.percentile(ms, 99)), 3)}
+
+
+BENCHMARKS = {"mapper_core": (mapper_core, 5000), "mapper_scaling": (mapper_scaling, 3000),
+              "ros_lockstep": (ros_lockstep, 3000)}
+
+
+def machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "system": platform.system()}
 
 
 def add_parser(commands) -> None:
-    parser = commands.add_parser("bench", help="run the end-to-end bench")
-    parser.set_defaults(run=lambda args: print("bench: not yet"))
+    parser = commands.add_parser("bench", help="measure speed, print JSON", description=__doc__)
+    parser.add_argument("--only", nargs="*", choices=sorted(BENCHMARKS), help="run only these benchmarks")
+    parser.add_argument("--scale", type=float, default=1.0, help="multiply every benchmark's step count")
+    parser.add_argument("--output", type=Path, help="also write the JSON to this file")
+    parser.set_defaults(run=run)
+
+
+def run(args) -> int:
+    results: dict = {"machine": machine()}
+    for name in args.only or BENCHMARKS:
+        function, steps = BENCHMARKS[name]
+        print(f"bench: {name} ({function.__doc__.strip().splitlines()[0]})", file=sys.stderr)
+        results.update(function(max(10, int(steps * args.scale))))
+    text = json.dumps(results, indent=2)
+    print(text)
+    if args.output:
+        args.output.write_text(text + "\n")
+    return 0

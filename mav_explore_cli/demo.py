@@ -1,6 +1,97 @@
-"""`mav-explore demo`: placeholder until the demo is written."""
+"""`mav-explore demo`: the project end to end as it stands.
+
+A mapper_node runs in its own process on a real map; this process drives it over ROS topics, lockstep, with a
+random policy that never repeats a move that was just refused, then draws the coverage curve and the trajectory
+over the map the mapper published. (The learned agent and the frontier planner take the policy's place as they
+land.)
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+# The shared maps lie beside the repository; the demo runs from the repository root (as `make demo` does).
+DEFAULT_MAP = (Path.cwd().parent / "shared" / "maps" / "navigation_tutorials" / "willow-full.yaml").resolve()
 
 
 def add_parser(commands) -> None:
-    parser = commands.add_parser("demo", help="run the end-to-end demo")
-    parser.set_defaults(run=lambda args: print("demo: not yet"))
+    parser = commands.add_parser("demo", help="explore a real map over ROS and draw what happened",
+                                 description=__doc__)
+    parser.add_argument("--world", default=f"map:{DEFAULT_MAP}" if DEFAULT_MAP.exists() else "rooms:seed=1",
+                        help="world spec (default: the Willow Garage floor plan from ../shared/maps)")
+    parser.add_argument("--steps", type=int, default=1500)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--output", type=Path, default=Path("demo_output"))
+    parser.set_defaults(run=run)
+
+
+def random_non_repeating_action(rng: np.random.Generator, refused: int | None) -> int:
+    choices = [a for a in range(4) if a != refused]
+    return int(rng.choice(choices))
+
+
+def run(args) -> int:
+    import rclpy
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.node import Node
+
+    from mav_explore_cli import plots
+    from mav_explore_cli.processes import NodeProcess
+    from mav_explore_mapper.client import MapperClient
+    from mav_explore_mapper.mapper import FREE, OCCUPIED, UNKNOWN
+    from mav_explore_mapper.mapper_node import MAP_QOS
+    from mav_explore_mapper.worlds import make_world
+
+    args.output.mkdir(parents=True, exist_ok=True)
+    print(f"demo: mapper_node on '{args.world}', {args.steps} steps of a random policy over ROS")
+    mapper = NodeProcess.ros2_run("mapper_node", ["-p", f"world:={args.world}", "-p", "map_period:=0.2"],
+                                  args.output)
+    rclpy.init()
+    node = Node("mav_explore_demo")
+    try:
+        client = MapperClient(node, timeout=30.0)
+        client.wait_ready()
+        maps: list[OccupancyGrid] = []
+        node.create_subscription(OccupancyGrid, "map", maps.append, MAP_QOS)
+        response = client.reset(seed=args.seed, world=args.world)
+        if not response.success:
+            raise SystemExit(f"demo: reset refused: {response.message}")
+        rng = np.random.default_rng(args.seed)
+        result = response.initial
+        poses, coverage, collisions, refused = [], [result.coverage], 0, None
+        poses.append((result.pose.position.x, result.pose.position.y))
+        for _ in tqdm(range(args.steps), desc="exploring", unit="step"):
+            action = random_non_repeating_action(rng, refused)
+            result = client.step(action)
+            refused = action if result.collision else None
+            collisions += result.collision
+            poses.append((result.pose.position.x, result.pose.position.y))
+            coverage.append(result.coverage)
+        stamp = result.header.stamp
+        client.spin_until(lambda: maps and (maps[-1].header.stamp.sec, maps[-1].header.stamp.nanosec)
+                           >= (stamp.sec, stamp.nanosec), "topic 'map'", 10.0)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        mapper.stop()
+
+    grid = maps[-1]
+    data = np.array(grid.data, dtype=np.int8).reshape(grid.info.height, grid.info.width)
+    known = np.full(data.shape, UNKNOWN, dtype=np.uint8)
+    known[data == 0], known[data == 100] = FREE, OCCUPIED
+    truth = make_world(args.world).occupied
+    origin = (grid.info.origin.position.x, grid.info.origin.position.y)
+    plots.coverage_plot({"random (no repeated refused move)": np.array(coverage)}, args.output / "coverage.png",
+                        title=f"Coverage over ROS: {args.world.split('/')[-1]}")
+    plots.trajectory_plot(truth, known, origin, grid.info.resolution, np.array(poses),
+                          args.output / "trajectory.png", title=f"{args.steps} steps, final coverage "
+                                                                f"{coverage[-1]:.2f}")
+    summary = {"world": args.world, "steps": args.steps, "final_coverage": round(float(coverage[-1]), 4),
+               "collisions": int(collisions), "known_voxels": int(result.known_voxels),
+               "pictures": [str(args.output / "coverage.png"), str(args.output / "trajectory.png")]}
+    (args.output / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2))
+    return 0

@@ -37,7 +37,7 @@ class MapperClient:
     def _on_result(self, msg: StepResult) -> None:
         self._results[msg.step_id] = msg
 
-    def _spin_until(self, condition, what: str, timeout: float | None) -> None:
+    def spin_until(self, condition, what: str, timeout: float | None) -> None:
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
         while not condition():
             if time.monotonic() > deadline:
@@ -47,7 +47,7 @@ class MapperClient:
 
     def wait_ready(self, timeout: float | None = None) -> None:
         """Until the mapper's reset service, its action subscription and its step_result publisher are matched."""
-        self._spin_until(lambda: self._reset_client.service_is_ready()
+        self.spin_until(lambda: self._reset_client.service_is_ready()
                          and self._action_pub.get_subscription_count() > 0
                          and self._subscription.get_publisher_count() > 0,
                          f"'{self.reset_service}' / '{self.action_topic}' / '{self.result_topic}'", timeout)
@@ -56,7 +56,7 @@ class MapperClient:
         if not self._reset_client.service_is_ready():
             self.wait_ready(timeout)
         future = self._reset_client.call_async(ResetEpisode.Request(seed=int(seed), world=world))
-        self._spin_until(future.done, f"service '{self.reset_service}'", timeout)
+        self.spin_until(future.done, f"service '{self.reset_service}'", timeout)
         response = future.result()
         if response is None:
             raise MapperUnavailable(f"service '{self.reset_service}' failed: {future.exception()}")
@@ -72,7 +72,7 @@ class MapperClient:
         return step_id
 
     def wait_result(self, step_id: int, timeout: float | None = None) -> StepResult:
-        self._spin_until(lambda: step_id in self._results, f"topic '{self.result_topic}' for step {step_id}",
+        self.spin_until(lambda: step_id in self._results, f"topic '{self.result_topic}' for step {step_id}",
                          timeout)
         result = self._results.pop(step_id)
         for old in [k for k in self._results if k < step_id]:

@@ -1,0 +1,63 @@
+"""Starting project nodes as separate processes, found the way `ros2 run` finds them, and stopping them by PID."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+PACKAGE = "mav_explore"
+
+
+def ros2_run_path(executable: str, package: str = PACKAGE) -> str:
+    """What `ros2 run <package> <executable>` executes: <prefix>/lib/<package>/<executable> of the ament index."""
+    os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    from ament_index_python.packages import get_package_prefix
+    path = Path(get_package_prefix(package)) / "lib" / package / executable
+    if not (path.is_file() and os.access(path, os.X_OK)):
+        raise FileNotFoundError(f"no executable '{executable}' in package '{package}' ({path})")
+    return str(path)
+
+
+class NodeProcess:
+    """A command in its own process, its output kept in a log file for error messages."""
+
+    def __init__(self, name: str, command: list[str], log_dir: Path, env: dict | None = None):
+        self.name = name
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.log = log_dir / f"{name}-{time.monotonic_ns()}.log"
+        with open(self.log, "wb") as out:
+            self.proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                         env={**os.environ, **(env or {})})
+
+    @classmethod
+    def ros2_run(cls, executable: str, ros_args: list[str] = (), log_dir: Path = Path("/tmp"),
+                 prefix: list[str] = ()) -> "NodeProcess":
+        command = [*prefix, ros2_run_path(executable)]
+        if ros_args:
+            command += ["--ros-args", *ros_args]
+        return cls(executable, command, log_dir)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def output(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def stop(self, sig: int = 2, timeout: float = 3.0) -> float:
+        """Signal the process by its PID (SIGINT by default) and wait; kill it after `timeout`.
+
+        Returns the seconds it took to exit (inf when it had to be killed)."""
+        if self.proc.poll() is not None:
+            return 0.0
+        start = time.monotonic()
+        self.proc.send_signal(sig)
+        try:
+            self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+            return float("inf")
+        return time.monotonic() - start
