@@ -144,3 +144,22 @@ def test_colcon_discovers_both_packages_in_dependency_order(tmp_path):
     rows = [line.split("\t") for line in result.stdout.strip().splitlines()]
     assert [(name, kind) for name, _, kind in rows] == [("mav_explore_msgs", "(ros.ament_cmake)"),
                                                       ("mav_explore", "(ros.ament_python)")]
+
+
+def test_colcon_builds_both_packages_as_a_ros_user_would(tmp_path):
+    """`colcon build --paths . mav_explore_msgs` on a copy of the sources puts every executable where ros2 run
+    looks in the colcon install space."""
+    source = tmp_path / "src"
+    shutil.copytree(REPO, source, ignore=shutil.ignore_patterns(".venv", "build", "install", "log", ".git",
+                                                                  "demo_output", "bags", "__pycache__"))
+    colcon = Path(sys.executable).with_name("colcon")
+    result = subprocess.run([str(colcon), "build", "--paths", ".", "mav_explore_msgs", "--cmake-args",
+                             f"-DPython3_EXECUTABLE={sys.executable}", "-DBUILD_TESTING=OFF"],
+                            cwd=source, capture_output=True, text=True, timeout=600,
+                            env={**os.environ, "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"})
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    install = source / "install"
+    assert (install / "mav_explore_msgs" / "share" / "mav_explore_msgs" / "msg" / "LocalMap.msg").is_file()
+    assert (install / "mav_explore" / "share" / "ament_index" / "resource_index" / "packages" / "mav_explore").is_file()
+    for name in console_scripts():
+        assert os.access(install / "mav_explore" / "lib" / "mav_explore" / name, os.X_OK), name
