@@ -7,6 +7,7 @@ import time
 import rclpy
 from mav_explore_msgs.msg import ActionCommand, StepResult
 from mav_explore_msgs.srv import ResetEpisode
+from rclpy.executors import Executor
 from rclpy.node import Node
 
 from mav_explore_mapper.mapper_node import LOCKSTEP_QOS
@@ -17,9 +18,12 @@ class MapperUnavailable(RuntimeError):
 
 
 class MapperClient:
-    def __init__(self, node: Node, namespace: str = "", timeout: float = 10.0):
+    RESEND_S = 2.0
+    def __init__(self, node: Node, namespace: str = "", timeout: float = 10.0, executor: Executor | None = None):
+        """`executor` spins `node` while waiting (default: rclpy's global executor of the default context)."""
         self.node = node
         self.timeout = timeout
+        self.executor = executor
         prefix = namespace.rstrip("/") + "/" if namespace else ""
         self.action_topic, self.result_topic, self.reset_service = (
             f"{prefix}action", f"{prefix}step_result", f"{prefix}reset")
@@ -43,7 +47,7 @@ class MapperClient:
             if time.monotonic() > deadline:
                 raise MapperUnavailable(f"no answer on {what} within {self.timeout if timeout is None else timeout} s"
                                         " (is mapper_node running in this ROS domain and namespace?)")
-            rclpy.spin_once(self.node, timeout_sec=0.05)
+            rclpy.spin_once(self.node, executor=self.executor, timeout_sec=0.05)
 
     def wait_ready(self, timeout: float | None = None) -> None:
         """Until the mapper's reset service, its action subscription and its step_result publisher are matched."""
@@ -53,10 +57,24 @@ class MapperClient:
                          f"'{self.reset_service}' / '{self.action_topic}' / '{self.result_topic}'", timeout)
 
     def reset(self, seed: int = -1, world: str = "", timeout: float | None = None) -> ResetEpisode.Response:
+        """Call the reset service. A request that went to a mapper that has since died (DDS may still list it)
+        is never answered, so an unanswered request is sent again every RESEND_S until the deadline."""
+        timeout = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
         if not self._reset_client.service_is_ready():
             self.wait_ready(timeout)
-        future = self._reset_client.call_async(ResetEpisode.Request(seed=int(seed), world=world))
-        self.spin_until(future.done, f"service '{self.reset_service}'", timeout)
+        request = ResetEpisode.Request(seed=int(seed), world=world)
+        while True:
+            future = self._reset_client.call_async(request)
+            try:
+                self.spin_until(future.done, f"service '{self.reset_service}'",
+                                min(self.RESEND_S, max(deadline - time.monotonic(), 0.0)))
+                break
+            except MapperUnavailable:
+                self._reset_client.remove_pending_request(future)
+                if time.monotonic() >= deadline:
+                    raise MapperUnavailable(f"no answer on service '{self.reset_service}' within {timeout} s "
+                                            "(is mapper_node running in this ROS domain and namespace?)") from None
         response = future.result()
         if response is None:
             raise MapperUnavailable(f"service '{self.reset_service}' failed: {future.exception()}")

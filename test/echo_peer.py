@@ -3,10 +3,9 @@
 Each type T arrives on `roundtrip/T` and goes back unchanged on `roundtrip/T/echo`; the `roundtrip/reset` service
 answers with the request folded into the response (message = "seed:world", initial.step_id = seed).
 """
-import rclpy
+from mav_explore_mapper.ros_node import spin_node
 from mav_explore_msgs import msg as types
 from mav_explore_msgs.srv import ResetEpisode
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -32,17 +31,5 @@ class EchoPeer(Node):
         return response
 
 
-def main():
-    rclpy.init()
-    node = EchoPeer()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-
-
 if __name__ == "__main__":
-    main()
+    spin_node(EchoPeer)

@@ -1,0 +1,137 @@
+"""MavExplore-v0: the thesis' exploration task as a Gymnasium environment.
+
+Four moves (up +y, down -y, right +x, left -x; 0.5 m). The observation is the last `frames` 2-channel binary
+frames of the local submap (known mask, walls), stacked oldest first: (8, 128, 128) uint8 by default.
+
+Reward (thesis §3.4): newly discovered voxels / reward_scale; a collision warning gives collision_reward instead,
+whatever was discovered; every step without discoveries costs idle_penalty times the number of such steps in a
+row. Episodes (§3.5) terminate after max_idle_steps steps in a row without discoveries or more than
+max_consecutive_collisions collisions in a row, and are truncated at max_episode_steps.
+
+The defaults make no ending a shortcut: idling out costs 0.1 * (1 + ... + 30) = 46.5, crashing out at least
+6 * 20 = 120, so an agent that can no longer discover anything prefers to wait for the end rather than to crash.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.mapper import ACTION_NAMES, StepOutput
+from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, Denoiser, FrameStack, observation_frame
+
+GENERATED_KINDS = ("primitives", "rooms")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    reward_scale: float = 100.0  # new voxels per unit of reward (the thesis scaled "in a magnitude of 100")
+    collision_reward: float = -20.0
+    idle_penalty: float = 0.1  # times the number of steps in a row without discoveries
+    max_idle_steps: int = 30
+    max_consecutive_collisions: int = 5  # terminate when exceeded
+    max_episode_steps: int = 500
+    world_change_steps: int = 10_000  # generated worlds change after this many steps (0: never)
+    frames: int = 4
+    wall_threshold: float = DEFAULT_WALL_THRESHOLD
+
+
+def step_reward(config: EnvConfig, new_voxels: int, collision: bool, idle_steps: int) -> float:
+    """The reward of one step; `idle_steps` counts this step if it discovered nothing."""
+    reward = config.collision_reward if collision else new_voxels / config.reward_scale
+    return reward - config.idle_penalty * idle_steps
+
+
+class MavExploreEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, transport: str = "local", world: str = "primitives", config: EnvConfig | None = None,
+                 mapper_config: MapperConfig | None = None, namespace: str = "", timeout: float = 10.0,
+                 denoiser: Denoiser | None = None, render_mode: str | None = None, **config_overrides: Any):
+        self.config = dataclasses.replace(config or EnvConfig(), **config_overrides)
+        if transport == "local":
+            from mav_explore_rl.transports import LocalTransport
+            self.transport = LocalTransport(mapper_config)
+        elif transport == "ros":
+            from mav_explore_rl.transports import RosTransport
+            self.transport = RosTransport(namespace, timeout, mapper_config=mapper_config)
+        else:
+            raise ValueError(f"unknown transport '{transport}' (local or ros)")
+        self.world_spec = world
+        self.denoiser = denoiser
+        self.render_mode = render_mode
+        size = self.transport.config.submap_size
+        self.action_space = gym.spaces.Discrete(4)
+        self.observation_space = gym.spaces.Box(0, 255, (2 * self.config.frames, size, size), dtype=np.uint8)
+        self._stack = FrameStack(self.config.frames, (2, size, size))
+        self._world: str | None = None
+        self._world_steps = 0
+        self._last_output: StepOutput | None = None
+
+    # ------------------------------------------------------------------------------------------------------ worlds
+    def _next_world(self, force_new: bool) -> str:
+        """The spec for this episode: a given world as it is, or a generated kind with a seed of our own."""
+        kind, _, options = self.world_spec.partition(":")
+        if kind not in GENERATED_KINDS or "seed=" in options:
+            return self.world_spec
+        every = self.config.world_change_steps
+        if self._world is None or force_new or (every and self._world_steps >= every):
+            seed = int(self.np_random.integers(2**31 - 1))
+            self._world = f"{kind}:seed={seed}" + (f",{options}" if options else "")
+            self._world_steps = 0
+        return self._world
+
+    # -------------------------------------------------------------------------------------------------- episodes
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        world = (options or {}).get("world") or self._next_world(force_new=seed is not None)
+        output = self.transport.reset(int(self.np_random.integers(2**31 - 1)), world)
+        self._episode_world = world
+        self._steps = self._idle_steps = self._collisions_in_a_row = 0
+        self._last_action = -1
+        observation = self._stack.reset(self._frame(output))
+        self._last_output = output
+        return observation, self._info(output, 0.0)
+
+    def step(self, action):
+        if not self.action_space.contains(action):
+            raise ValueError(f"action {action!r} is not one of 0..3 ({', '.join(ACTION_NAMES)})")
+        if self._last_output is None:
+            raise RuntimeError("call reset() before step()")
+        output = self.transport.step(int(action))
+        self._steps += 1
+        self._world_steps += 1
+        self._idle_steps = 0 if output.new_voxels > 0 else self._idle_steps + 1
+        self._collisions_in_a_row = self._collisions_in_a_row + 1 if output.collision else 0
+        reward = step_reward(self.config, output.new_voxels, output.collision, self._idle_steps)
+        terminated = (self._idle_steps >= self.config.max_idle_steps
+                      or self._collisions_in_a_row > self.config.max_consecutive_collisions)
+        truncated = not terminated and self._steps >= self.config.max_episode_steps
+        self._last_action = int(action)
+        self._last_output = output
+        return self._stack.push(self._frame(output)), reward, terminated, truncated, self._info(output, reward)
+
+    def _frame(self, output: StepOutput) -> np.ndarray:
+        return observation_frame(output.esdf, output.occupancy, self.transport.config.esdf_max_distance,
+                                 self.config.wall_threshold, self.denoiser)
+
+    def _info(self, output: StepOutput, reward: float) -> dict:
+        return {"new_voxels": output.new_voxels, "collision": output.collision, "coverage": output.coverage,
+                "pose": np.array(output.pose), "known_voxels": output.known_voxels, "episode_step": self._steps,
+                "idle_steps": self._idle_steps, "last_action": self._last_action, "world": self._episode_world}
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self._last_output is None:
+            return None
+        frame = self._stack.observation()[-2:]
+        image = np.full(frame.shape[1:] + (3,), 128, dtype=np.uint8)  # unknown: grey
+        image[frame[0] > 0] = 255
+        image[frame[1] > 0] = 0
+        return image[::-1].copy()  # row 0 is the smallest y: flip so that up is +y
+
+    def close(self):
+        self.transport.close()

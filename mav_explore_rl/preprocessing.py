@@ -1,0 +1,70 @@
+"""The thesis' observation pipeline (§3.2): from a local ESDF submap and its occupancy to a 2-channel binary frame.
+
+1. mask known / unknown cells;
+2. normalise the ESDF from [-d, +d] (d = the mapper's truncation) to [0, 1], so 0.5 is an obstacle's surface;
+3. (optionally) smooth it with the denoising auto-encoder, which sees the masked ESDF and the mask;
+4. colour-map it: X_new = 255 * min(max(4 (X_old - 0.25), 0), 1), which spreads the band from d/2 inside an
+   obstacle to its surface over the whole grey range;
+5. threshold the walls: known cells whose colour is below `wall_threshold` (default 230: the ESDF below about
+   -0.1 m, i.e. inside an obstacle by more than half a 0.2 m voxel);
+6. concatenate mask and walls. Both channels are 0 or 255 (uint8), as image-based learners expect.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from mav_explore_mapper.mapper import UNKNOWN
+
+Denoiser = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (masked normalised ESDF, mask) -> smoothed ESDF
+DEFAULT_WALL_THRESHOLD = 230
+
+
+def normalise_esdf(esdf: np.ndarray, max_distance: float) -> np.ndarray:
+    return np.clip((esdf + max_distance) / (2.0 * max_distance), 0.0, 1.0).astype(np.float32)
+
+
+def colour_map(normalised: np.ndarray) -> np.ndarray:
+    return 255.0 * np.clip(4.0 * (normalised - 0.25), 0.0, 1.0)
+
+
+def observation_frame(esdf: np.ndarray, occupancy: np.ndarray, max_distance: float,
+                      wall_threshold: float = DEFAULT_WALL_THRESHOLD, denoiser: Denoiser | None = None) -> np.ndarray:
+    """(2, H, W) uint8: channel 0 the known mask, channel 1 the walls; 255 where set."""
+    known = occupancy != UNKNOWN
+    normalised = normalise_esdf(esdf, max_distance)
+    if denoiser is not None:
+        normalised = denoiser(np.where(known, normalised, 0.0).astype(np.float32), known)
+    walls = known & (colour_map(normalised) < wall_threshold)
+    frame = np.empty((2,) + esdf.shape, dtype=np.uint8)
+    np.multiply(known, 255, out=frame[0], casting="unsafe")
+    np.multiply(walls, 255, out=frame[1], casting="unsafe")
+    return frame
+
+
+class FrameStack:
+    """The last `frames` observation frames, oldest first, as one (frames * 2, H, W) array.
+
+    A reset fills every slot with the first frame, so an episode never sees frames of the one before.
+    """
+
+    def __init__(self, frames: int, frame_shape: tuple[int, ...]):
+        self.frames = frames
+        self._ring = np.zeros((frames,) + frame_shape, dtype=np.uint8)
+        self._newest = frames - 1
+
+    def reset(self, frame: np.ndarray) -> np.ndarray:
+        self._ring[:] = frame
+        self._newest = self.frames - 1
+        return self.observation()
+
+    def push(self, frame: np.ndarray) -> np.ndarray:
+        self._newest = (self._newest + 1) % self.frames
+        self._ring[self._newest] = frame
+        return self.observation()
+
+    def observation(self) -> np.ndarray:
+        order = [(self._newest + 1 + k) % self.frames for k in range(self.frames)]
+        stacked = self._ring[order]
+        return stacked.reshape((-1,) + stacked.shape[2:])

@@ -1,0 +1,92 @@
+"""How the environment reaches the mapper: in-process (fast training) or over ROS (a running mapper_node).
+
+Both run the same mapper core and answer with the core's StepOutput, so the environment has one code path and a
+policy trained in-process meets the same observations over ROS.
+"""
+from __future__ import annotations
+
+import os
+
+from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.mapper import CommandError, Mapper, StepOutput
+from mav_explore_mapper.worlds import World, make_world
+
+
+class LocalTransport:
+    """The mapper core in this process; worlds are built once per spec and kept."""
+
+    def __init__(self, mapper_config: MapperConfig | None = None):
+        self.mapper = Mapper(mapper_config)
+        self.config = self.mapper.config
+        self._worlds: dict[str, World] = {}
+
+    def reset(self, seed: int, world: str) -> StepOutput:
+        if world not in self._worlds:
+            self._worlds = {world: make_world(world, self.config.resolution)}  # keep one: worlds can be large
+        return self.mapper.reset(seed, self._worlds[world])
+
+    def step(self, action: int) -> StepOutput:
+        return self.mapper.step(action)
+
+    def close(self) -> None:
+        self._worlds.clear()
+
+
+class RosTransport:
+    """A mapper_node over its `action` / `step_result` topics and `reset` service, lockstep by step id.
+
+    It runs in an rclpy context of its own (no signal handlers taken from the application) unless it is given a
+    node to use. Failures raise MapperUnavailable or ValueError naming the topic or service.
+    """
+
+    def __init__(self, namespace: str = "", timeout: float = 10.0, node=None,
+                 mapper_config: MapperConfig | None = None):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        from mav_explore_mapper.client import MapperClient
+        self.config = mapper_config or MapperConfig()  # must match the node's parameters
+        self._context = None
+        executor = None
+        if node is None:
+            self._context = rclpy.Context()
+            rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
+            node = rclpy.create_node(f"mav_explore_env_{os.getpid()}_{id(self):x}", context=self._context)
+            executor = SingleThreadedExecutor(context=self._context)
+            executor.add_node(node)
+        self._node, self._executor = node, executor
+        self.client = MapperClient(node, namespace, timeout, executor)
+
+    def reset(self, seed: int, world: str) -> StepOutput:
+        from mav_explore_mapper.ros_messages import step_output_from_message
+        response = self.client.reset(seed=seed, world=world)
+        if not response.success:
+            raise ValueError(f"service '{self.client.reset_service}' refused the reset: {response.message}")
+        return self._checked(response.initial, step_output_from_message, f"service '{self.client.reset_service}'")
+
+    def step(self, action: int) -> StepOutput:
+        from mav_explore_mapper.ros_messages import step_output_from_message
+        result = self.client.step(action)
+        if result.error:
+            raise CommandError(result.error)
+        return self._checked(result, step_output_from_message, f"topic '{self.client.result_topic}'")
+
+    def _checked(self, message, convert, where: str) -> StepOutput:
+        try:
+            output = convert(message)
+        except ValueError as exc:
+            raise ValueError(f"malformed answer on {where}: {exc}") from exc
+        size = self.config.submap_size
+        if output.esdf.shape != (size, size):
+            raise ValueError(f"malformed answer on {where}: submap is {output.esdf.shape[1]}x{output.esdf.shape[0]}"
+                             f" cells, the environment expects {size}x{size}")
+        return output
+
+    def close(self) -> None:
+        self.client.close()
+        if self._context is not None:
+            self._executor.shutdown()
+            self._node.destroy_node()
+            self._context.try_shutdown()
+            self._context = None

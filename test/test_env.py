@@ -1,0 +1,225 @@
+"""MavExplore-v0: rewards and endings on scripted moves, the thesis' preprocessing on hand-made maps, frame
+stacking, both transports, a mapper that dies or lies, and Gymnasium's and Stable-Baselines3's checkers."""
+from __future__ import annotations
+
+import signal
+import sys
+import warnings
+from pathlib import Path
+
+import cv2
+import gymnasium as gym
+from gymnasium.utils.env_checker import check_env as gym_check_env
+import numpy as np
+import pytest
+from conftest import MAPS, NodeProcess, wait_until
+
+import mav_explore_rl  # noqa: F401  (registers MavExplore-v0)
+from mav_explore_mapper.client import MapperUnavailable
+from mav_explore_mapper.mapper import FREE, OCCUPIED, UNKNOWN
+from mav_explore_rl.env import EnvConfig, MavExploreEnv, step_reward
+from mav_explore_rl.preprocessing import FrameStack, colour_map, normalise_esdf, observation_frame
+
+UP, DOWN, RIGHT, LEFT = range(4)
+FAKE_MAPPER = [sys.executable, str(Path(__file__).with_name("fake_mapper.py"))]
+
+
+@pytest.fixture
+def small_room(tmp_path) -> str:
+    """A 3 m x 3 m room as a map_server map: explored in a few steps, walls within reach everywhere."""
+    image = np.full((60, 60), 254, dtype=np.uint8)
+    image[[0, -1], :] = image[:, [0, -1]] = 0
+    cv2.imwrite(str(tmp_path / "room.pgm"), image)
+    (tmp_path / "room.yaml").write_text("image: room.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\n"
+                                        "negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    return f"map:{tmp_path / 'room.yaml'}"
+
+
+def test_colour_map_and_thresholds_on_a_hand_made_map():
+    assert colour_map(np.array([0.0, 0.25, 0.375, 0.5, 0.9])).tolist() == [0.0, 0.0, 127.5, 255.0, 255.0]
+    esdf = np.array([[-2.0, -0.2, 0.2], [2.0, -1.0, 0.0]], dtype=np.float32)
+    occupancy = np.array([[OCCUPIED, OCCUPIED, FREE], [FREE, UNKNOWN, FREE]], dtype=np.uint8)
+    np.testing.assert_allclose(normalise_esdf(esdf, 2.0), [[0.0, 0.45, 0.55], [1.0, 0.25, 0.5]], atol=1e-6)
+    frame = observation_frame(esdf, occupancy, 2.0)
+    assert frame.dtype == np.uint8 and frame.shape == (2, 2, 3)
+    assert frame[0].tolist() == [[255, 255, 255], [255, 0, 255]]  # known mask
+    assert frame[1].tolist() == [[255, 255, 0], [0, 0, 0]]  # walls: known and inside an obstacle
+    # A threshold below the thin wall's colour (204) keeps only the deep inside.
+    assert observation_frame(esdf, occupancy, 2.0, wall_threshold=150)[1].tolist() == [[255, 0, 0], [0, 0, 0]]
+
+
+def test_a_denoiser_sees_the_masked_esdf_and_the_mask():
+    esdf = np.full((4, 4), 2.0, dtype=np.float32)
+    occupancy = np.full((4, 4), FREE, dtype=np.uint8)
+    occupancy[0] = UNKNOWN
+    seen = {}
+
+    def everything_is_wall(masked, mask):
+        seen["masked"], seen["mask"] = masked, mask
+        return np.zeros_like(masked)
+    frame = observation_frame(esdf, occupancy, 2.0, denoiser=everything_is_wall)
+    assert (seen["masked"][0] == 0).all() and (seen["masked"][1:] == 1).all() and not seen["mask"][0].any()
+    assert (frame[1][1:] == 255).all() and (frame[1][0] == 0).all()
+
+
+def test_frame_stacking_across_resets():
+    stack = FrameStack(4, (2, 3, 3))
+    a, b, c = (np.full((2, 3, 3), v, dtype=np.uint8) for v in (1, 2, 3))
+    assert (stack.reset(a) == 1).all()
+    obs = stack.push(b)
+    assert obs.shape == (8, 3, 3) and [int(obs[2 * k, 0, 0]) for k in range(4)] == [1, 1, 1, 2]
+    obs = stack.push(c)
+    assert [int(obs[2 * k, 0, 0]) for k in range(4)] == [1, 1, 2, 3]
+    assert (stack.reset(c) == 3).all(), "a reset must not keep frames of the last episode"
+
+
+def test_no_ending_is_a_shortcut():
+    config = EnvConfig()
+    gamma = 0.99
+    idle_out = [step_reward(config, 0, False, k) for k in range(1, config.max_idle_steps + 1)]
+    crash_out = [step_reward(config, 0, True, k) for k in range(1, config.max_consecutive_collisions + 2)]
+    for discount in (1.0, gamma):
+        def ret(rewards):
+            return sum(r * discount ** t for t, r in enumerate(rewards))
+        assert ret(crash_out) < ret(idle_out) < 0
+
+
+def run(env, actions):
+    rewards, infos, ends = [], [], []
+    for action in actions:
+        _, reward, terminated, truncated, info = env.step(action)
+        rewards.append(reward), infos.append(info), ends.append((terminated, truncated))
+        if terminated or truncated:
+            break
+    return rewards, infos, ends
+
+
+def test_rewards_and_collision_termination_on_scripted_moves(small_room):
+    env = MavExploreEnv(world=small_room)
+    env.reset(seed=1)
+    rewards, infos, ends = run(env, [UP] * 40)
+    collided = [i for i, info in enumerate(infos) if info["collision"]]
+    assert collided, "moving up in a 3 m room must hit the wall"
+    first = collided[0]
+    assert collided == list(range(first, first + 6)), "the robot keeps hitting the wall"
+    assert ends[-1] == (True, False) and len(rewards) == first + 6, "the 6th collision in a row terminates"
+    for reward, info in zip(rewards, infos):
+        expected = -20.0 if info["collision"] else info["new_voxels"] / 100.0
+        assert reward == pytest.approx(expected - 0.1 * info["idle_steps"])
+    assert any(info["new_voxels"] > 0 and not info["collision"] for info in infos[:first])
+
+
+def test_idle_termination_and_truncation(small_room):
+    env = MavExploreEnv(world=small_room)
+    env.reset(seed=2)
+    # Look around until the room is known, then pace: nothing new is discovered any more.
+    rewards, infos, ends = run(env, [UP, DOWN, LEFT, RIGHT, RIGHT, LEFT, LEFT, RIGHT] * 3 + [LEFT, RIGHT] * 40)
+    assert ends[-1] == (True, False)
+    assert [info["idle_steps"] for info in infos[-30:]] == list(range(1, 31))
+    assert infos[-31]["new_voxels"] > 0 or len(infos) == 30
+    expected = [(-20.0 if info["collision"] else 0.0) - 0.1 * k for k, info in enumerate(infos[-30:], 1)]
+    assert rewards[-30:] == pytest.approx(expected)
+    big = MavExploreEnv(world="primitives:seed=3", max_episode_steps=20)
+    big.reset(seed=3)
+    _, _, ends = run(big, [UP, RIGHT, DOWN, LEFT] * 10)
+    assert len(ends) == 20 and ends[-1] == (False, True)
+
+
+def test_worlds_change_on_schedule_and_seeds_fix_everything():
+    env = MavExploreEnv(world="rooms", world_change_steps=30, max_episode_steps=20)
+    _, info = env.reset(seed=4)
+    first = info["world"]
+    assert first.startswith("rooms:seed=")
+    run(env, [UP, RIGHT] * 10)
+    _, info = env.reset()
+    assert info["world"] == first  # 20 steps < 30
+    run(env, [DOWN, LEFT] * 10)
+    _, info = env.reset()
+    assert info["world"] != first
+    again = MavExploreEnv(world="rooms")
+    obs_a, info_a = env.reset(seed=4)
+    obs_b, info_b = again.reset(seed=4)
+    assert info_a["world"] == info_b["world"] == first and (obs_a == obs_b).all()
+    assert (info_a["pose"] == info_b["pose"]).all()
+
+
+def test_registered_checked_and_vectorised():
+    env = gym.make("MavExplore-v0", world="rooms:seed=1")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(env.unwrapped, skip_render_check=False)
+        from stable_baselines3.common.env_checker import check_env
+        check_env(env.unwrapped)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (8, 128, 128) and obs.dtype == np.uint8 and set(np.unique(obs)) <= {0, 255}
+    assert {"new_voxels", "collision", "coverage", "pose"} <= set(info)
+    assert env.render() is None
+    vec = gym.make_vec("MavExplore-v0", num_envs=2, vectorization_mode="sync", world="rooms")
+    obs, _ = vec.reset(seed=5)
+    obs, rewards, terminated, truncated, infos = vec.step(np.array([UP, DOWN]))
+    assert obs.shape == (2, 8, 128, 128) and rewards.shape == (2,)
+    vec.close()
+    with pytest.raises(ValueError, match="not one of"):
+        env.unwrapped.step(7)
+
+
+@pytest.fixture
+def mapper_node(start_node):
+    return start_node("mapper_node")
+
+
+def test_both_transports_give_the_same_episode(mapper_node):
+    world = f"map:{MAPS / 'turtlebot4_maze' / 'maze.yaml'}"
+    local, ros = MavExploreEnv(world=world), gym.make("MavExplore-v0", transport="ros", world=world).unwrapped
+    try:
+        obs_l, info_l = local.reset(seed=6)
+        obs_r, info_r = ros.reset(seed=6)
+        assert (obs_l == obs_r).all() and info_l["known_voxels"] == info_r["known_voxels"]
+        for action in np.random.default_rng(6).integers(0, 4, size=40):
+            step_l, step_r = local.step(int(action)), ros.step(int(action))
+            assert (step_l[0] == step_r[0]).all()
+            assert step_l[1:4] == step_r[1:4]
+            assert step_l[4]["new_voxels"] == step_r[4]["new_voxels"]
+            assert step_l[4]["pose"][:2] == pytest.approx(step_r[4]["pose"][:2])
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            gym_check_env(ros)
+            from stable_baselines3.common.env_checker import check_env
+            check_env(ros)
+    finally:
+        ros.close()
+
+
+def test_a_mapper_killed_mid_episode_is_a_clear_error_and_reset_works_once_it_is_back(start_node, ros, tmp_path):
+    first = start_node("mapper_node")
+    env = MavExploreEnv(transport="ros", world="rooms:seed=2", timeout=3.0)
+    try:
+        env.reset(seed=1)
+        env.step(UP)
+        first.proc.send_signal(signal.SIGKILL)
+        first.proc.wait()
+        with pytest.raises(MapperUnavailable, match="step_result"):
+            env.step(DOWN)
+        start_node("mapper_node")
+        env.transport.client.timeout = 30.0
+        obs, info = env.reset(seed=1)
+        assert obs.shape == (8, 128, 128) and info["known_voxels"] > 0
+        assert env.step(DOWN)[4]["episode_step"] == 1
+    finally:
+        env.close()
+
+
+def test_an_absent_mapper_is_named_and_a_malformed_one_refused(start_node):
+    env = MavExploreEnv(transport="ros", world="rooms:seed=2", timeout=1.0, namespace="/nobody")
+    try:
+        with pytest.raises(MapperUnavailable, match="/nobody/reset"):
+            env.reset(seed=0)
+    finally:
+        env.close()
+    start_node("fake_mapper", command=FAKE_MAPPER, node_name="mapper_node")
+    env = MavExploreEnv(transport="ros", world="rooms:seed=2", timeout=10.0)
+    try:
+        with pytest.raises(ValueError, match="malformed answer on service 'reset'"):
+            env.reset(seed=0)
+    finally:
+        env.close()
