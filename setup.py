@@ -23,6 +23,7 @@ setup(
     entry_points={
         "console_scripts": [
             "mapper_node = mav_explore_mapper.mapper_node:main",
+            "env_node = mav_explore_rl.env_node:main",
             "mav-explore = mav_explore_cli.main:main",
         ],
     },

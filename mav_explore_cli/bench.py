@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -31,9 +32,17 @@ def _time_core_steps(spec: str, steps: int, seed: int = 0, label: str = "") -> n
     return times / 1e6
 
 
+ROUNDS = 3  # this machine's neighbours make single runs vary by tens of percent: report the median round
+
+
+def _median_round(measure) -> np.ndarray:
+    rounds = [measure(k) for k in range(ROUNDS)]
+    return sorted(rounds, key=lambda ms: ms.mean())[ROUNDS // 2]
+
+
 def mapper_core(steps: int) -> dict:
     """Core step (sensor + integration + ESDF + submap) on the thesis' default 100 m x 40 m world."""
-    ms = _time_core_steps("primitives:seed=1", steps, label="mapper core")
+    ms = _median_round(lambda k: _time_core_steps("primitives:seed=1", steps, label=f"mapper core {k + 1}"))
     return {"mapper_steps_per_s": round(1000.0 / ms.mean(), 1),
             "mapper_step_ms_mean": round(float(ms.mean()), 4),
             "mapper_step_ms_p99": round(float(np.percentile(ms, 99)), 4)}
@@ -42,10 +51,11 @@ def mapper_core(steps: int) -> dict:
 def mapper_scaling(steps: int) -> dict:
     """Step time on a 400 m x 400 m world over a 50 m x 50 m one, same object density as the default world."""
     density = 100 / (100.0 * 40.0)
-    small = _time_core_steps(f"primitives:seed=2,width=50,height=50,max_objects={round(density * 2500)}",
-                             steps, label="50 m x 50 m")
-    large = _time_core_steps(f"primitives:seed=2,width=400,height=400,max_objects={round(density * 160000)}",
-                             steps, label="400 m x 400 m")
+    small = _median_round(lambda k: _time_core_steps(
+        f"primitives:seed=2,width=50,height=50,max_objects={round(density * 2500)}", steps, label="50 m x 50 m"))
+    large = _median_round(lambda k: _time_core_steps(
+        f"primitives:seed=2,width=400,height=400,max_objects={round(density * 160000)}", steps,
+        label="400 m x 400 m"))
     return {"mapper_step_ms_small_50m": round(float(small.mean()), 4),
             "mapper_step_ms_large_400m": round(float(large.mean()), 4),
             "mapper_step_ms_ratio_large_vs_small": round(float(large.mean() / small.mean()), 3)}
@@ -83,8 +93,54 @@ def ros_lockstep(steps: int) -> dict:
             "ros_env_step_ms_p99": round(float(np.percentile(ms, 99)), 3)}
 
 
+def _env_steps_per_s(env, steps: int, label: str) -> float:
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).integers(0, 4, size=steps + 200)
+    for a in actions[:200]:
+        if any(env.step(int(a))[2:4]):
+            env.reset()
+    start = time.perf_counter()
+    for a in tqdm(actions[200:], desc=label, unit="step", leave=False):
+        if any(env.step(int(a))[2:4]):
+            env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def env_local(steps: int) -> dict:
+    """One in-process environment, preprocessing included (the thesis' threshold-only pipeline)."""
+    from mav_explore_rl.env import MavExploreEnv
+    env = MavExploreEnv()
+    rate = statistics.median(_env_steps_per_s(env, steps, f"env local {k + 1}") for k in range(ROUNDS))
+    return {"env_local_steps_per_s": round(rate, 1)}
+
+
+def env_vector(steps: int) -> dict:
+    """Gymnasium's AsyncVectorEnv: total steps/s of two worker processes over one."""
+    import gymnasium as gym
+
+    import mav_explore_rl  # noqa: F401
+    rates = {}
+    for workers in (1, 2):
+        vec = gym.make_vec("MavExplore-v0", num_envs=workers, vectorization_mode="async")
+        vec.reset(seed=0)
+        rng = np.random.default_rng(0)
+        for _ in range(100):
+            vec.step(rng.integers(0, 4, size=workers))
+
+        def rate(k: int) -> float:
+            start = time.perf_counter()
+            for _ in tqdm(range(steps), desc=f"vector x{workers} {k + 1}", unit="step", leave=False):
+                vec.step(rng.integers(0, 4, size=workers))  # autoreset: finished episodes restart themselves
+            return steps * workers / (time.perf_counter() - start)
+        rates[workers] = statistics.median(rate(k) for k in range(ROUNDS))
+        vec.close()
+    return {"env_vector_steps_per_s_1": round(rates[1], 1), "env_vector_steps_per_s_2": round(rates[2], 1),
+            "env_vector_scaling_2": round(rates[2] / rates[1], 3)}
+
+
 BENCHMARKS = {"mapper_core": (mapper_core, 5000), "mapper_scaling": (mapper_scaling, 3000),
-              "ros_lockstep": (ros_lockstep, 3000)}
+              "ros_lockstep": (ros_lockstep, 3000), "env_local": (env_local, 5000),
+              "env_vector": (env_vector, 2000)}
 
 
 def machine() -> dict:

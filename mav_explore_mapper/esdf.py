@@ -11,6 +11,10 @@ import math
 import cv2
 import numpy as np
 
+# The transforms run on windows of about 100 x 100 cells: OpenCV's thread pool costs more than it gives there,
+# and in vectorised training one process per core is the parallelism.
+cv2.setNumThreads(1)
+
 
 def signed_distance(occupied: np.ndarray, resolution: float, max_distance: float) -> np.ndarray:
     """The exact truncated ESDF of a boolean obstacle grid (OpenCV's precise two-pass transform)."""

@@ -126,7 +126,7 @@ class Mapper:
         self.logodds = np.zeros(shape, dtype=np.float32)
         self.state = np.zeros(shape, dtype=np.uint8)
         self.esdf = np.full(shape, self.config.esdf_max_distance, dtype=np.float32)
-        self._stamp = np.full(shape, -1, dtype=np.int64)
+        self._stamp = np.full(shape, -1, dtype=np.int32)  # scans * 3 + pass; int32 keeps big maps in cache
         self._reachable = np.zeros(shape, dtype=bool)
         if reachable is not None:
             self._reachable[self.pad:-self.pad, self.pad:-self.pad] = reachable

@@ -223,3 +223,21 @@ def test_an_absent_mapper_is_named_and_a_malformed_one_refused(start_node):
             env.reset(seed=0)
     finally:
         env.close()
+
+
+def test_env_node_runs_episodes_over_ros_and_publishes_observations(start_node, ros):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+    images = []
+    ros.create_subscription(Image, "observation", images.append,
+                            QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+    start_node("mapper_node")
+    actor = start_node("env_node", ["-p", "episodes:=2", "-p", "world:=rooms:seed=1", "-p", "seed:=3"])
+    wait_until(lambda: actor.proc.poll() is not None, 120, "env_node to finish its 2 episodes", spin_node=ros)
+    assert actor.proc.returncode == 0, actor.output()
+    assert actor.output().count("episode ") >= 2 and "2 episodes done" in actor.output()
+    wait_until(lambda: len(images) > 10, 10, "observation images", spin_node=ros)
+    image = images[-1]
+    assert (image.height, image.width, image.encoding, image.step) == (128, 128, "rgb8", 384)
+    pixels = np.frombuffer(bytes(image.data), dtype=np.uint8).reshape(128, 128, 3)
+    assert set(np.unique(pixels)) <= {0, 128, 255} and (pixels == 255).any()
