@@ -232,7 +232,8 @@ def test_env_node_runs_episodes_over_ros_and_publishes_observations(start_node, 
     ros.create_subscription(Image, "observation", images.append,
                             QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
     start_node("mapper_node")
-    actor = start_node("env_node", ["-p", "episodes:=2", "-p", "world:=rooms:seed=1", "-p", "seed:=3"])
+    # Two episodes may be over before a graph query would see the node: wait for its exit instead.
+    actor = start_node("env_node", ["-p", "episodes:=2", "-p", "world:=rooms:seed=1", "-p", "seed:=3"], wait=False)
     wait_until(lambda: actor.proc.poll() is not None, 120, "env_node to finish its 2 episodes", spin_node=ros)
     assert actor.proc.returncode == 0, actor.output()
     assert actor.output().count("episode ") >= 2 and "2 episodes done" in actor.output()
