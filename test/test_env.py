@@ -229,16 +229,19 @@ def test_env_node_runs_episodes_over_ros_and_publishes_observations(start_node, 
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image
     images = []
-    ros.create_subscription(Image, "observation", images.append,
-                            QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+    subscription = ros.create_subscription(Image, "observation", images.append,
+                                           QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
     start_node("mapper_node")
-    # Two episodes may be over before a graph query would see the node: wait for its exit instead.
-    actor = start_node("env_node", ["-p", "episodes:=2", "-p", "world:=rooms:seed=1", "-p", "seed:=3"], wait=False)
-    wait_until(lambda: actor.proc.poll() is not None, 120, "env_node to finish its 2 episodes", spin_node=ros)
-    assert actor.proc.returncode == 0, actor.output()
-    assert actor.output().count("episode ") >= 2 and "2 episodes done" in actor.output()
-    wait_until(lambda: len(images) > 10, 10, "observation images", spin_node=ros)
+    actor = start_node("env_node", ["-p", "world:=rooms:seed=1", "-p", "seed:=3"])
+    wait_until(lambda: subscription.get_publisher_count() > 0, 20, "the observation publisher", spin_node=ros)
+    wait_until(lambda: len(images) > 10, 30, "observation images", spin_node=ros, process=actor)
     image = images[-1]
     assert (image.height, image.width, image.encoding, image.step) == (128, 128, "rgb8", 384)
     pixels = np.frombuffer(bytes(image.data), dtype=np.uint8).reshape(128, 128, 3)
     assert set(np.unique(pixels)) <= {0, 128, 255} and (pixels == 255).any()
+    wait_until(lambda: "episode 1:" in actor.output(), 60, "a finished episode", spin_node=ros, process=actor)
+    actor.stop()
+    # With a number of episodes the actor ends by itself. It may be done before a graph query would see it.
+    counted = start_node("env_node", ["-p", "episodes:=2", "-p", "world:=rooms:seed=1"], wait=False)
+    wait_until(lambda: counted.proc.poll() is not None, 120, "env_node to finish 2 episodes", spin_node=ros)
+    assert counted.proc.returncode == 0 and "2 episodes done" in counted.output(), counted.output()

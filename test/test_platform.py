@@ -127,7 +127,11 @@ def test_dds_traffic_stays_on_loopback(start_node, ros, tmp_path):
     client.reset(seed=1)
     for action in range(4):
         assert client.step(action).error == ""
-    process.stop()
+    # strace detaches on SIGINT and would leave the node running: signal the traced node itself, by its PID.
+    children = Path(f"/proc/{process.pid}/task/{process.pid}/children").read_text().split()
+    assert len(children) == 1, children
+    os.kill(int(children[0]), signal.SIGINT)
+    process.proc.wait(timeout=10)
     text = log.read_text()
     v4 = re.findall(r'inet_addr\("([0-9.]+)"\)', text)
     v6 = re.findall(r'inet_pton\(AF_INET6, "([0-9a-f:.]+)"', text)
