@@ -8,12 +8,13 @@ PACKAGE = "mav_explore"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(include=["mav_explore_mapper*", "mav_explore_rl*", "mav_explore_cli*"]),
+    packages=find_packages(include=["mav_explore_mapper*", "mav_explore_rl*", "mav_explore_bag*", "mav_explore_cli*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
     ],
+    package_data={"mav_explore_rl": ["models/*.pt"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="mav_explore maintainers",
@@ -24,6 +25,8 @@ setup(
         "console_scripts": [
             "mapper_node = mav_explore_mapper.mapper_node:main",
             "env_node = mav_explore_rl.env_node:main",
+            "recorder_node = mav_explore_bag.recorder_node:main",
+            "replay_node = mav_explore_bag.replay_node:main",
             "mav-explore = mav_explore_cli.main:main",
         ],
     },

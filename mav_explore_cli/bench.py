@@ -107,21 +107,26 @@ def _env_steps_per_s(env, steps: int, label: str) -> float:
 
 
 def env_local(steps: int) -> dict:
-    """One in-process environment, preprocessing included (the thesis' threshold-only pipeline)."""
+    """One in-process environment with its preprocessing: threshold only, and with the shipped auto-encoder."""
+    from mav_explore_rl.autoencoder import DEFAULT_CHECKPOINT
     from mav_explore_rl.env import MavExploreEnv
-    env = MavExploreEnv()
-    rate = statistics.median(_env_steps_per_s(env, steps, f"env local {k + 1}") for k in range(ROUNDS))
-    return {"env_local_steps_per_s": round(rate, 1)}
+    results = {}
+    for key, denoiser, count in (("env_local_steps_per_s", None, steps),
+                                 ("env_local_ae_steps_per_s", str(DEFAULT_CHECKPOINT), steps // 5)):
+        env = MavExploreEnv(denoiser=denoiser)
+        rate = statistics.median(_env_steps_per_s(env, count, f"{key} {k + 1}") for k in range(ROUNDS))
+        results[key] = round(rate, 1)
+    return results
 
 
 def env_vector(steps: int) -> dict:
-    """Gymnasium's AsyncVectorEnv: total steps/s of two worker processes over one."""
+    """Gymnasium's AsyncVectorEnv (threshold only): total steps/s of two worker processes over one."""
     import gymnasium as gym
 
     import mav_explore_rl  # noqa: F401
     rates = {}
     for workers in (1, 2):
-        vec = gym.make_vec("MavExplore-v0", num_envs=workers, vectorization_mode="async")
+        vec = gym.make_vec("MavExplore-v0", num_envs=workers, vectorization_mode="async", denoiser=None)
         vec.reset(seed=0)
         rng = np.random.default_rng(0)
         for _ in range(100):

@@ -2,14 +2,18 @@
 declared with descriptions and ranges."""
 from __future__ import annotations
 
+import signal
 import sys
+import threading
+import time
 from typing import Any, Callable
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 
 class StartupError(RuntimeError):
@@ -33,17 +37,33 @@ def declare(node: Node, name: str, default: Any, description: str, low: float | 
         raise StartupError(f"parameter '{name}' refused: {exc}{allowed}") from exc
 
 
-def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_s: float = 0.0) -> int:
     """Build a node and spin it until SIGINT/SIGTERM or shutdown; always destroy it and shut rclpy down.
 
     rclpy's default signal handlers turn both signals into a shutdown that ends spin() (or whatever the node was
-    doing while it was being built). A StartupError ends the process with exit code 2 and its message on stderr.
+    doing while it was being built). With `drain_s`, the signals only ask to stop: the node goes on taking what
+    has already arrived for drain_s seconds (a recorder's last messages), then exits. A StartupError ends the
+    process with exit code 2 and its message on stderr.
     """
-    rclpy.init(args=sys.argv if args is None else args)
+    rclpy.init(args=sys.argv if args is None else args,
+               signal_handler_options=SignalHandlerOptions.NO if drain_s else SignalHandlerOptions.ALL)
+    stop = threading.Event()
+    if drain_s:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
     node = None
     try:
         node = factory()
-        rclpy.spin(node)
+        if drain_s:
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while not stop.is_set() and rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
+            deadline = time.monotonic() + drain_s
+            while time.monotonic() < deadline and rclpy.ok():
+                executor.spin_once(timeout_sec=0.02)
+        else:
+            rclpy.spin(node)
     except StartupError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -46,12 +46,49 @@ def step_reward(config: EnvConfig, new_voxels: int, collision: bool, idle_steps:
     return reward - config.idle_penalty * idle_steps
 
 
+class EpisodeRules:
+    """The thesis' reward and endings, step by step: what the environment applies, and what the offline reader
+    applies again to recorded missions."""
+
+    def __init__(self, config: EnvConfig):
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        self.steps = self.idle_steps = self.collisions_in_a_row = 0
+
+    def step(self, new_voxels: int, collision: bool) -> tuple[float, bool, bool]:
+        """(reward, terminated, truncated) of one step."""
+        self.steps += 1
+        self.idle_steps = 0 if new_voxels > 0 else self.idle_steps + 1
+        self.collisions_in_a_row = self.collisions_in_a_row + 1 if collision else 0
+        reward = step_reward(self.config, new_voxels, collision, self.idle_steps)
+        terminated = (self.idle_steps >= self.config.max_idle_steps
+                      or self.collisions_in_a_row > self.config.max_consecutive_collisions)
+        return reward, terminated, not terminated and self.steps >= self.config.max_episode_steps
+
+
+def resolve_denoiser(denoiser: Denoiser | str | None) -> Denoiser | None:
+    if denoiser is None or denoiser == "none":
+        return None
+    if denoiser == "default":
+        from mav_explore_rl.autoencoder import default_denoiser
+        return default_denoiser()
+    if isinstance(denoiser, str):
+        from mav_explore_rl.autoencoder import Denoiser as TrainedDenoiser
+        return TrainedDenoiser(denoiser)
+    return denoiser
+
+
 class MavExploreEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, transport: str = "local", world: str = "primitives", config: EnvConfig | None = None,
                  mapper_config: MapperConfig | None = None, namespace: str = "", timeout: float = 10.0,
-                 denoiser: Denoiser | None = None, render_mode: str | None = None, **config_overrides: Any):
+                 denoiser: Denoiser | str | None = "default", render_mode: str | None = None,
+                 **config_overrides: Any):
+        """`denoiser`: "default" (the shipped auto-encoder where it beat threshold-only), None or "none"
+        (threshold only), a checkpoint path, or any callable (masked normalised ESDF, mask) -> smoothed ESDF."""
         self.config = dataclasses.replace(config or EnvConfig(), **config_overrides)
         if transport == "local":
             from mav_explore_rl.transports import LocalTransport
@@ -62,12 +99,13 @@ class MavExploreEnv(gym.Env):
         else:
             raise ValueError(f"unknown transport '{transport}' (local or ros)")
         self.world_spec = world
-        self.denoiser = denoiser
+        self.denoiser = resolve_denoiser(denoiser)
         self.render_mode = render_mode
         size = self.transport.config.submap_size
         self.action_space = gym.spaces.Discrete(4)
         self.observation_space = gym.spaces.Box(0, 255, (2 * self.config.frames, size, size), dtype=np.uint8)
         self._stack = FrameStack(self.config.frames, (2, size, size))
+        self.rules = EpisodeRules(self.config)
         self._world: str | None = None
         self._world_steps = 0
         self._last_output: StepOutput | None = None
@@ -91,7 +129,7 @@ class MavExploreEnv(gym.Env):
         world = (options or {}).get("world") or self._next_world(force_new=seed is not None)
         output = self.transport.reset(int(self.np_random.integers(2**31 - 1)), world)
         self._episode_world = world
-        self._steps = self._idle_steps = self._collisions_in_a_row = 0
+        self.rules.reset()
         self._last_action = -1
         observation = self._stack.reset(self._frame(output))
         self._last_output = output
@@ -103,14 +141,8 @@ class MavExploreEnv(gym.Env):
         if self._last_output is None:
             raise RuntimeError("call reset() before step()")
         output = self.transport.step(int(action))
-        self._steps += 1
         self._world_steps += 1
-        self._idle_steps = 0 if output.new_voxels > 0 else self._idle_steps + 1
-        self._collisions_in_a_row = self._collisions_in_a_row + 1 if output.collision else 0
-        reward = step_reward(self.config, output.new_voxels, output.collision, self._idle_steps)
-        terminated = (self._idle_steps >= self.config.max_idle_steps
-                      or self._collisions_in_a_row > self.config.max_consecutive_collisions)
-        truncated = not terminated and self._steps >= self.config.max_episode_steps
+        reward, terminated, truncated = self.rules.step(output.new_voxels, output.collision)
         self._last_action = int(action)
         self._last_output = output
         return self._stack.push(self._frame(output)), reward, terminated, truncated, self._info(output, reward)
@@ -121,8 +153,9 @@ class MavExploreEnv(gym.Env):
 
     def _info(self, output: StepOutput, reward: float) -> dict:
         return {"new_voxels": output.new_voxels, "collision": output.collision, "coverage": output.coverage,
-                "pose": np.array(output.pose), "known_voxels": output.known_voxels, "episode_step": self._steps,
-                "idle_steps": self._idle_steps, "last_action": self._last_action, "world": self._episode_world}
+                "pose": np.array(output.pose), "known_voxels": output.known_voxels,
+                "episode_step": self.rules.steps, "idle_steps": self.rules.idle_steps,
+                "last_action": self._last_action, "world": self._episode_world}
 
     def render(self):
         if self.render_mode != "rgb_array" or self._last_output is None:

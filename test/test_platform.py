@@ -41,9 +41,24 @@ def test_every_executable_is_where_ros2_run_looks_and_runs():
     assert "bench" in help_text.stdout
 
 
-def test_nodes_run_from_the_ament_index(start_node, ros):
+@pytest.fixture
+def node_arguments(tmp_path):
+    """What each node needs to start and keep running: the replay a bag to loop, the recorder a folder."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from mav_explore_bag.writer import BagWriter
+    writer = BagWriter(tmp_path / "bag")
+    writer.add_topic("/chatter", "std_msgs/msg/String", "")
+    writer.write("/chatter", serialize_message(String(data="hello")), 1)
+    writer.close()
+    return {"replay_node": ["-p", f"bag:={tmp_path / 'bag'}", "-p", "loop:=true"],
+            "recorder_node": ["-p", f"output:={tmp_path / 'recorded'}"]}
+
+
+def test_nodes_run_from_the_ament_index(start_node, ros, node_arguments):
     for name in node_executables():
-        process = start_node(name)
+        process = start_node(name, node_arguments.get(name, []))
         assert process.proc.poll() is None
 
 
@@ -106,12 +121,15 @@ def test_every_message_and_service_round_trips_through_another_process(start_nod
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_every_node_exits_within_3_s_of_a_signal(start_node, sig):
+def test_every_node_exits_within_3_s_of_a_signal(start_node, sig, node_arguments):
+    assert {"mapper_node", "env_node", "recorder_node", "replay_node"} <= set(node_executables())
     for name in node_executables():
-        process = start_node(name)
+        process = start_node(name, node_arguments.get(name, []))
         seconds = process.stop(sig, timeout=3.0)
         assert seconds <= 3.0, f"{name} did not exit within 3 s of {sig.name}"
         assert process.proc.returncode in (0, -sig), f"{name} exited with {process.proc.returncode}"
+        if name == "recorder_node":  # it finished the bag before exiting
+            assert Path(node_arguments[name][1].split(":=", 1)[1], "metadata.yaml").is_file()
 
 
 def test_dds_traffic_stays_on_loopback(start_node, ros, tmp_path):

@@ -1,0 +1,90 @@
+"""replay_node: publishes a bag back onto its topics with the recorded timing (scaled by `rate`), optionally in
+a loop, for a subset of topics and from an offset, with the recorded QoS (latched topics such as `map` stay
+transient local). A damaged bag plays what can be read and reports the rest; topics of message types that are
+not installed here are listed and skipped. It exits when the bag is done (unless it loops)."""
+from __future__ import annotations
+
+import sys
+import time
+
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from mav_explore_bag.definitions import UnknownMessageType, import_message_type
+from mav_explore_bag.qos import profile_from_yaml
+from mav_explore_bag.reader import BagReader
+from mav_explore_mapper.ros_node import StartupError, declare, spin_node
+
+
+class ReplayNode(Node):
+    def __init__(self) -> None:
+        super().__init__("replay_node")
+        bag = declare(self, "bag", "", "bag folder or .mcap file to play")
+        self.rate = declare(self, "rate", 1.0, "playback speed factor", 0.01, 1000.0)
+        self.loop = declare(self, "loop", False, "start again at the end")
+        topics = declare(self, "topics", Parameter.Type.STRING_ARRAY, "topics to play; empty: all")
+        self.start_offset = declare(self, "start_offset", 0.0, "seconds into the bag to start at", 0.0, 1e9)
+        self.waiting = declare(self, "wait_for_subscribers", False,
+                               "start only once every played topic has a subscriber (none is missed)")
+        if not bag:
+            raise StartupError("parameter 'bag' is required: the bag folder or .mcap file to play")
+        try:
+            self.reader = BagReader(bag)
+        except FileNotFoundError as exc:
+            raise StartupError(f"parameter 'bag': {exc}") from exc
+        wanted = set(topics or [])
+        self.publishers_by_topic = {}
+        for name, info in self.reader.topics().items():
+            if wanted and name not in wanted:
+                continue
+            try:
+                message_type = import_message_type(info.type)
+            except UnknownMessageType as exc:
+                self.get_logger().warning(f"not playing '{name}': {exc}")
+                continue
+            self.publishers_by_topic[name] = self.create_publisher(
+                message_type, name, profile_from_yaml(info.offered_qos_profiles))
+        self.played = 0
+        self._start_pass()
+        self.create_timer(0.001, self._play_due)
+        self.get_logger().info(f"playing {len(self.publishers_by_topic)} topics of '{bag}' at x{self.rate}")
+
+    def _start_pass(self) -> None:
+        self._messages = self.reader.messages(set(self.publishers_by_topic))
+        self._next = next(self._messages, None)
+        self._bag_start = self._next.log_time_ns if self._next else 0
+        while self._next is not None and self._next.log_time_ns - self._bag_start < self.start_offset * 1e9:
+            self._next = next(self._messages, None)
+        self._wall_start = time.monotonic()
+        self._offset_ns = self.start_offset * 1e9
+
+    def _play_due(self) -> None:
+        if self.waiting:
+            if not all(p.get_subscription_count() for p in self.publishers_by_topic.values()):
+                return
+            self.waiting = False
+            self._start_pass()
+        elapsed_ns = (time.monotonic() - self._wall_start) * 1e9 * self.rate + self._offset_ns
+        while self._next is not None and self._next.log_time_ns - self._bag_start <= elapsed_ns:
+            self.publishers_by_topic[self._next.topic].publish(self._next.data)
+            self.played += 1
+            self._next = next(self._messages, None)
+        if self._next is None:
+            for problem in self.reader.problems:
+                self.get_logger().warning(f"bag damaged: {problem}")
+            if self.loop:
+                self._start_pass()
+                return
+            for publisher in self.publishers_by_topic.values():
+                publisher.wait_for_all_acked(Duration(seconds=2.0))  # reliable readers get the last ones too
+            self.get_logger().info(f"replay finished: {self.played} messages published")
+            self.context.try_shutdown()
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin_node(ReplayNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

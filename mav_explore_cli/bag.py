@@ -1,0 +1,108 @@
+"""`mav-explore bag info|doctor|export`: look into recorded bags without a ROS install.
+
+info    topics, types, message counts, duration and files
+doctor  integrity check (truncated file, missing index, missing schema, unreadable records); exits 1 on problems
+export  a mission to CSV (one row per step_result) and PNGs (coverage over time, trajectory over the map)
+"""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def add_parser(commands) -> None:
+    parser = commands.add_parser("bag", help="inspect, check and export bags", description=__doc__)
+    verbs = parser.add_subparsers(dest="verb", required=True)
+    for verb, run in (("info", info), ("doctor", doctor), ("export", export)):
+        sub = verbs.add_parser(verb)
+        sub.add_argument("bag", type=Path, help="bag folder or .mcap file")
+        sub.set_defaults(run=run)
+        if verb == "export":
+            sub.add_argument("--output", type=Path, help="folder for the CSV and PNGs (default: <bag>/export)")
+            sub.add_argument("--namespace", default="", help="robot namespace of the mission topics")
+
+
+def info(args) -> int:
+    from mav_explore_bag.reader import BagReader
+    reader = BagReader(args.bag)
+    topics = reader.topics()
+    meta = reader.metadata or {}
+    duration = meta.get("duration", {}).get("nanoseconds")
+    print(f"bag:      {args.bag}")
+    print(f"files:    {', '.join(f.name for f in reader.files)} "
+          f"({sum(f.stat().st_size for f in reader.files if f.is_file()) / 1e6:.2f} MB)")
+    if duration is not None:
+        print(f"duration: {duration / 1e9:.3f} s")
+    print(f"messages: {sum(t.count for t in topics.values())}")
+    width = max((len(n) for n in topics), default=5)
+    for name, topic in sorted(topics.items()):
+        print(f"  {name:<{width}}  {topic.count:>8}  {topic.type}")
+    for problem in reader.problems:
+        print(f"problem: {problem}")
+    return 0
+
+
+def doctor(args) -> int:
+    from mav_explore_bag.reader import check
+    ok, report, summary = check(args.bag)
+    print(json.dumps(summary, indent=2))
+    for line in report:
+        print(line)
+    print("bag is healthy" if ok else f"bag has problems ({sum(r.startswith('problem') for r in report)})")
+    return 0 if ok else 1
+
+
+def export(args) -> int:
+    from rclpy.serialization import deserialize_message
+
+    from mav_explore_bag.definitions import import_message_type
+    from mav_explore_bag.reader import BagReader
+    from mav_explore_cli import plots
+    from mav_explore_mapper.mapper import FREE, OCCUPIED, UNKNOWN
+    prefix = args.namespace.rstrip("/") + "/" if args.namespace else "/"
+    result_topic, map_topic = f"{prefix}step_result", f"{prefix}map"
+    reader = BagReader(args.bag)
+    output = args.output or (args.bag if args.bag.is_dir() else args.bag.parent) / "export"
+    output.mkdir(parents=True, exist_ok=True)
+    step_type = import_message_type("mav_explore_msgs/msg/StepResult")
+    grid_type = import_message_type("nav_msgs/msg/OccupancyGrid")
+    rows, grid = [], None
+    for message in reader.messages({result_topic, map_topic}):
+        if message.topic == map_topic:
+            grid = deserialize_message(message.data, grid_type)
+            continue
+        result = deserialize_message(message.data, step_type)
+        if result.error:
+            continue
+        rows.append({"time_s": message.log_time_ns / 1e9, "episode_id": result.episode_id,
+                     "step_id": result.step_id, "x": result.pose.position.x, "y": result.pose.position.y,
+                     "coverage": result.coverage, "new_voxels": result.new_voxels,
+                     "known_voxels": result.known_voxels, "collision": int(result.collision)})
+    if not rows:
+        print(f"export: no {result_topic} messages in '{args.bag}'")
+        return 1
+    with open(output / "mission.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    last_episode = rows[-1]["episode_id"]
+    episode = [r for r in rows if r["episode_id"] == last_episode]
+    plots.coverage_plot({f"episode {last_episode}": np.array([r["coverage"] for r in episode])},
+                        output / "coverage.png", title=f"Coverage: {args.bag.name}")
+    pictures = [output / "coverage.png"]
+    if grid is not None:
+        data = np.array(grid.data, dtype=np.int8).reshape(grid.info.height, grid.info.width)
+        known = np.full(data.shape, UNKNOWN, dtype=np.uint8)
+        known[data == 0], known[data == 100] = FREE, OCCUPIED
+        plots.trajectory_plot(None, known, (grid.info.origin.position.x, grid.info.origin.position.y),
+                              grid.info.resolution, np.array([(r["x"], r["y"]) for r in episode]),
+                              output / "trajectory.png", title=f"Trajectory: {args.bag.name}")
+        pictures.append(output / "trajectory.png")
+    for problem in reader.problems:
+        print(f"problem: {problem}")
+    print(json.dumps({"rows": len(rows), "csv": str(output / "mission.csv"),
+                      "pictures": [str(p) for p in pictures]}, indent=2))
+    return 0

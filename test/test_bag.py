@@ -1,0 +1,328 @@
+"""Recording and replay: bags judged by independent readers (mcap + mcap-ros2-support, rosbags), replayed onto
+the graph, inspected, exported, damaged, filled to a full disk, and turned back into episodes."""
+from __future__ import annotations
+
+import signal
+import subprocess
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from conftest import wait_until
+
+from mav_explore_bag.definitions import complete_definition
+from mav_explore_bag.reader import BagReader, check
+from mav_explore_bag.writer import BagWriter
+from mav_explore_cli.processes import ros2_run_path
+from mav_explore_mapper.client import MapperClient
+
+MISSION_TOPICS = ("step_result", "esdf_submap", "new_voxels", "collision", "pose")
+STEPS = 60
+
+
+def mav_explore(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([ros2_run_path("mav-explore"), *map(str, args)], capture_output=True, text=True,
+                          timeout=120)
+
+
+def wait_recording(ros, topics: list[str], timeout: float = 30.0) -> None:
+    """Until the recorder has subscribed to every one of `topics`."""
+    def subscribed():
+        return all(any(i.node_name == "recorder_node" for i in ros.get_subscriptions_info_by_topic(t))
+                   for t in topics)
+    wait_until(subscribed, timeout, f"recorder_node on {topics}", spin_node=ros)
+
+
+def test_complete_definitions_carry_every_dependency_once():
+    text = complete_definition("mav_explore_msgs/msg/StepResult")
+    assert text.startswith("# What the mapper answers")
+    for dep in ("mav_explore_msgs/msg/LocalMap", "std_msgs/msg/Header", "builtin_interfaces/msg/Time",
+                "geometry_msgs/msg/Pose", "geometry_msgs/msg/Point", "geometry_msgs/msg/Quaternion"):
+        assert text.count(f"\nMSG: {dep}\n") == 1, dep
+    assert "=" * 80 + "\nMSG: " in text
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory):
+    """A recorded mission: a recorder started first (every topic), then a namespaced mapper driven STEPS steps."""
+    import rclpy
+    from rclpy.node import Node
+
+    from mav_explore_cli.processes import NodeProcess
+    folder = tmp_path_factory.mktemp("mission")
+    bag = folder / "bag"
+    logs = folder / "logs"
+    rclpy_context = rclpy.Context()
+    rclpy.init(context=rclpy_context)
+    node = Node("mission_driver", context=rclpy_context)
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    recorder = NodeProcess.ros2_run("recorder_node", ["-p", f"output:={bag}", "-p", "discovery_period:=0.1",
+                                                      "-p", "chunk_size:=65536"], logs)
+    mapper = NodeProcess.ros2_run("mapper_node", ["-r", "__ns:=/uav1", "-p", "world:=rooms:seed=2",
+                                                  "-p", "map_period:=0.1"], logs)
+    try:
+        client = MapperClient(node, "/uav1", timeout=30.0, executor=executor)
+        client.wait_ready()
+
+        def subscribed():
+            return all(any(i.node_name == "recorder_node" for i in node.get_subscriptions_info_by_topic(f"/uav1/{t}"))
+                       for t in MISSION_TOPICS + ("map",))
+        client.spin_until(subscribed, "recorder_node subscribing to /uav1 topics", 30.0)
+        reset = client.reset(seed=3)
+        results = [reset.initial] + [client.step(int(a)) for a in np.random.default_rng(3).integers(0, 4, STEPS)]
+        assert recorder.stop(signal.SIGINT, timeout=10.0) < 10.0, recorder.output()
+        assert recorder.proc.returncode == 0, recorder.output()
+    finally:
+        recorder.stop()
+        mapper.stop()
+        node.destroy_node()
+        rclpy_context.try_shutdown()
+    return {"bag": bag, "episode": reset.initial.episode_id, "results": results, "log": recorder.output()}
+
+
+def test_independent_readers_read_every_message_of_a_recorded_mission(mission):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+    bag = mission["bag"]
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["storage_identifier"] == "mcap" and meta["relative_file_paths"]
+    listed = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    assert {f"/uav1/{t}" for t in MISSION_TOPICS} | {"/uav1/map"} <= set(listed), "namespaced topics found late"
+    assert "transient_local" in listed["/uav1/map"]["topic_metadata"]["offered_qos_profiles"]
+
+    # mcap + mcap-ros2-support: every message decodes with the schema stored in the file.
+    decoded = Counter()
+    episode_steps = []
+    for path in meta["relative_file_paths"]:
+        with open(bag / path, "rb") as stream:
+            reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+            assert reader.get_header().profile == "ros2"
+            for schema, channel, message, ros_msg in reader.iter_decoded_messages():
+                assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
+                assert "offered_qos_profiles" in channel.metadata
+                decoded[channel.topic] += 1
+                if channel.topic == "/uav1/step_result" and ros_msg.episode_id == mission["episode"]:
+                    episode_steps.append(ros_msg.step_id)
+    assert episode_steps == list(range(STEPS + 1)), "every step of the episode, in order, once"
+    assert all(decoded[name] == listed[name]["message_count"] for name in listed)
+
+    # rosbags, a separate rosbag2 implementation, reads the folder through metadata.yaml.
+    counted = Counter()
+    with AnyReader([bag]) as reader:
+        for connection, timestamp, raw in reader.messages():
+            message = reader.deserialize(raw, connection.msgtype)
+            counted[connection.topic] += 1
+            if connection.topic == "/uav1/esdf_submap":
+                assert message.width == 128 and len(message.esdf) == 128 * 128
+    assert counted == decoded
+    # Every mission topic carries one message per step of the episode (plus, at most, start-up messages).
+    for topic in MISSION_TOPICS:
+        assert STEPS + 1 <= decoded[f"/uav1/{topic}"] <= STEPS + 2, topic
+
+
+def test_bag_info_doctor_and_export(mission, tmp_path):
+    info = mav_explore("bag", "info", mission["bag"])
+    assert info.returncode == 0 and "/uav1/step_result" in info.stdout and "mav_explore_msgs/msg/StepResult" in info.stdout
+    doctor = mav_explore("bag", "doctor", mission["bag"])
+    assert doctor.returncode == 0 and "bag is healthy" in doctor.stdout, doctor.stdout
+    export = mav_explore("bag", "export", mission["bag"], "--namespace", "/uav1", "--output", tmp_path)
+    assert export.returncode == 0, export.stdout + export.stderr
+    rows = (tmp_path / "mission.csv").read_text().splitlines()
+    assert rows[0].startswith("time_s,episode_id,step_id,x,y,coverage") and len(rows) >= STEPS + 2
+    for picture in ("coverage.png", "trajectory.png"):
+        assert (tmp_path / picture).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_replay_publishes_the_bag_with_its_qos(mission, start_node, ros):
+    from mav_explore_msgs.msg import StepResult
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    received, maps = [], []
+    ros.create_subscription(StepResult, "/uav1/step_result", received.append,
+                            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    ros.create_subscription(OccupancyGrid, "/uav1/map", maps.append,
+                            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    topics = BagReader(mission["bag"]).topics()
+    recorded = topics["/uav1/step_result"].count
+    replay = start_node("replay_node", ["-p", f"bag:={mission['bag']}", "-p", "rate:=20.0", "-p",
+                                        "topics:=[/uav1/step_result, /uav1/map]", "-p", "wait_for_subscribers:=true"],
+                        wait=False)
+    wait_until(lambda: replay.proc.poll() is not None, 60, "the replay to finish", spin_node=ros)
+    played = recorded + topics["/uav1/map"].count
+    assert replay.proc.returncode == 0 and f"{played} messages published" in replay.output(), replay.output()
+    wait_until(lambda: len(received) >= recorded, 10, "the replayed step results", spin_node=ros)
+    assert [m.step_id for m in received][-STEPS:] == list(range(1, STEPS + 1)) and len(received) == recorded
+    assert maps, "the map was played"
+    # Played with the recorded QoS: a late subscriber to the latched map still gets it.
+    late = []
+    replay = start_node("replay_node", ["-p", f"bag:={mission['bag']}", "-p", "topics:=[/uav1/map]",
+                                        "-p", "loop:=true"])
+    latched = wait_until(lambda: [i.qos_profile for i in ros.get_publishers_info_by_topic("/uav1/map")
+                                  if i.node_name == "replay_node"], 20, "the replayed map's publisher", spin_node=ros)
+    assert latched[0].durability == DurabilityPolicy.TRANSIENT_LOCAL
+    ros.create_subscription(OccupancyGrid, "/uav1/map", late.append,
+                            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    wait_until(lambda: late, 20, "a latched map from the replay", spin_node=ros, process=replay)
+    assert "/uav1/pose" not in {name for name, _ in ros.get_topic_names_and_types()
+                                if any(i.node_name == "replay_node" for i in ros.get_publishers_info_by_topic(name))}
+
+
+def test_a_truncated_bag_is_reported_and_what_remains_is_played(mission, tmp_path, start_node, ros):
+    from mav_explore_msgs.msg import StepResult
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    source = mission["bag"]
+    damaged = tmp_path / "damaged"
+    damaged.mkdir()
+    files = sorted(source.glob("*.mcap"))
+    data = files[0].read_bytes()
+    (damaged / files[0].name).write_bytes(data[:int(len(data) * 0.6)])  # cut mid-file, as a crash would
+    ok, report, _ = check(damaged)
+    assert not ok and any("metadata.yaml is missing" in r for r in report)
+    assert any("truncated" in r for r in report)
+    doctor = mav_explore("bag", "doctor", damaged)
+    assert doctor.returncode == 1 and "truncated" in doctor.stdout
+    reader = BagReader(damaged)
+    recovered = sum(1 for m in reader.messages() if m.topic == "/uav1/step_result")
+    assert 0 < recovered < BagReader(source).topics()["/uav1/step_result"].count
+    assert any("unreadable after byte" in p for p in reader.problems)
+    received = []
+    ros.create_subscription(StepResult, "/uav1/step_result", received.append,
+                            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    replay = start_node("replay_node", ["-p", f"bag:={damaged}", "-p", "rate:=50.0", "-p",
+                                        "topics:=[/uav1/step_result]"], wait=False)
+    wait_until(lambda: replay.proc.poll() is not None, 60, "the replay of a damaged bag to finish", spin_node=ros)
+    assert replay.proc.returncode == 0 and "bag damaged" in replay.output(), replay.output()
+    assert f"{recovered} messages published" in replay.output()
+
+
+def test_corruption_missing_schema_and_unknown_types_are_reported_not_crashed_on(mission, tmp_path):
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+    source = sorted(mission["bag"].glob("*.mcap"))[0]
+    with open(source, "rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    chunk = chunks[len(chunks) // 2]
+    corrupted = bytearray(source.read_bytes())
+    middle = chunk.chunk_start_offset + chunk.chunk_length // 2
+    corrupted[middle:middle + 64] = bytes(64)  # zeros in the middle of a compressed chunk
+    (tmp_path / "corrupted.mcap").write_bytes(bytes(corrupted))
+    doctor = mav_explore("bag", "doctor", tmp_path / "corrupted.mcap")
+    assert doctor.returncode == 1 and "problem:" in doctor.stdout and "unreadable after byte" in doctor.stdout
+    # A channel without schema, and one of a type that is not installed anywhere here.
+    with open(tmp_path / "odd.mcap", "wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="ros2")
+        bare = writer.register_channel("/bare", "cdr", 0, {"offered_qos_profiles": ""})
+        schema = writer.register_schema("unknown_pkg/msg/Thing", "ros2msg", b"int32 value\n")
+        thing = writer.register_channel("/thing", "cdr", schema, {"offered_qos_profiles": ""})
+        for i in range(3):
+            writer.add_message(bare, i, b"\x00\x01\x00\x00", i)
+            writer.add_message(thing, i, b"\x00\x01\x00\x00\x07\x00\x00\x00", i)
+        writer.finish()
+    ok, report, summary = check(tmp_path / "odd.mcap")
+    assert not ok and any("'/bare' has no schema" in r for r in report)
+    assert "unknown_pkg/msg/Thing" in summary["unknown_types"]
+    info = mav_explore("bag", "info", tmp_path / "odd.mcap")
+    assert info.returncode == 0 and "unknown_pkg/msg/Thing" in info.stdout
+
+
+def test_a_full_disk_stops_recording_with_a_clear_error_and_a_readable_bag(start_node, ros, tmp_path):
+    """A 1 MiB tmpfs as the bag's disk: the recorder says so, stops, and what it wrote is readable."""
+    from std_msgs.msg import String
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    disk = tmp_path / "small_disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)], capture_output=True)
+    assert mounted.returncode == 0, f"cannot mount a small tmpfs: {mounted.stderr.decode()}"
+    try:
+        recorder = start_node("recorder_node", ["-p", f"output:={disk / 'bag'}", "-p", "topics:=[/chatter]",
+                                                "-p", "chunk_size:=8192", "-p", "compression:=none",
+                                                "-p", "discovery_period:=0.1"])
+        publisher = ros.create_publisher(String, "/chatter", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        wait_recording(ros, ["/chatter"])
+        text = "x" * 4000
+        sent = 0
+
+        def stopped():
+            nonlocal sent
+            for _ in range(10):
+                publisher.publish(String(data=f"{sent:06d}{text}"))
+                sent += 1
+            return "recording stopped" in recorder.output() or sent > 2000
+        wait_until(stopped, 60, "the recorder to notice the full disk", spin_node=ros, process=recorder)
+        assert "recording stopped" in recorder.output() and "No space left on device" in recorder.output()
+        assert recorder.proc.poll() is None, "the recorder keeps running"
+        recorder.stop()
+        reader = BagReader(disk / "bag")
+        readable = [m for m in reader.messages()]
+        assert len(readable) > 50 and all(m.topic == "/chatter" for m in readable)
+    finally:
+        subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+def test_splitting_by_size_gives_several_files_read_as_one_bag(tmp_path):
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+    writer = BagWriter(tmp_path / "split", max_bytes=20_000, chunk_size=4096, compression="zstd")
+    writer.add_topic("/chatter", "std_msgs/msg/String", "")
+    noise = np.random.default_rng(0)
+    for i in range(300):  # incompressible text, so that the files really grow
+        text = f"{i:05d}" + noise.bytes(100).hex()
+        writer.write("/chatter", serialize_message(String(data=text)), 1_000_000 * i)
+    writer.close()
+    meta = yaml.safe_load((tmp_path / "split" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert len(meta["relative_file_paths"]) > 2 and meta["message_count"] == 300
+    assert sum(f["message_count"] for f in meta["files"]) == 300
+    ok, report, _ = check(tmp_path / "split")
+    assert ok, report
+    from rclpy.serialization import deserialize_message
+    texts = [deserialize_message(m.data, String).data[:5] for m in BagReader(tmp_path / "split").messages()]
+    assert texts == [f"{i:05d}" for i in range(300)]
+
+
+def test_recorded_missions_become_the_environments_episodes(start_node, ros, tmp_path):
+    from mav_explore_rl.env import EnvConfig, MavExploreEnv
+    from mav_explore_rl.offline import episodes_from_bag
+    start_node("mapper_node", ["-p", "world:=rooms:seed=4"])
+    recorder = start_node("recorder_node", ["-p", f"output:={tmp_path / 'bag'}", "-p", "topics:=[/step_result]",
+                                            "-p", "discovery_period:=0.1"])
+    wait_recording(ros, ["/step_result"])
+    env = MavExploreEnv(transport="ros", world="rooms:seed=4", denoiser=None, max_episode_steps=25)
+    live = []
+    try:
+        for seed in (1, 2):
+            obs, _ = env.reset(seed=seed)
+            episode = {"observations": [obs], "actions": [], "rewards": []}
+            rng = np.random.default_rng(seed)
+            while True:
+                action = int(rng.integers(4))
+                obs, reward, terminated, truncated, _ = env.step(action)
+                episode["observations"].append(obs), episode["actions"].append(action)
+                episode["rewards"].append(reward)
+                if terminated or truncated:
+                    episode["ended"] = (terminated, truncated)
+                    break
+            live.append(episode)
+    finally:
+        env.close()
+    recorder.stop()
+    episodes, problems = episodes_from_bag(tmp_path / "bag", config=EnvConfig(max_episode_steps=25))
+    assert not problems and len(episodes) == 2
+    for offline, online in zip(episodes, live):
+        assert offline.actions.tolist() == online["actions"]
+        np.testing.assert_allclose(offline.rewards, online["rewards"], rtol=1e-6)
+        assert (offline.observations == np.stack(online["observations"])).all()
+        assert (offline.terminated, offline.truncated) == online["ended"]
+
+
+def test_a_bad_bag_path_is_refused_at_start_up():
+    result = subprocess.run([ros2_run_path("replay_node"), "--ros-args", "-p", "bag:=/nonexistent/bag"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "'bag'" in result.stderr
