@@ -45,6 +45,7 @@ class RecorderNode(Node):
         self._recorded: dict[str, object] = {}
         self._skipped: set[str] = set()
         self.failed = False
+        self.received = 0
         self.create_timer(period, self.discover)
         self.discover()
         what = ", ".join(sorted(self.wanted)) if self.wanted else "every topic"
@@ -69,7 +70,12 @@ class RecorderNode(Node):
             self._recorded[name] = self.create_subscription(
                 message_type, name, partial(self._on_message, name), subscription_profile(offered), raw=True)
 
+    def activity(self) -> int:
+        """Messages taken so far: while it grows after a signal, the recorder keeps draining."""
+        return self.received
+
     def _on_message(self, topic: str, data: bytes) -> None:
+        self.received += 1
         if self.failed:
             return
         try:
@@ -95,8 +101,8 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
-# After a signal, messages already on their way are still written for this long.
-DRAIN_S = 0.3
+# After a signal, messages already on their way are still written until none came for this long.
+DRAIN_S = 0.2
 
 
 def main(args: list[str] | None = None) -> int:

@@ -143,9 +143,57 @@ def env_vector(steps: int) -> dict:
             "env_vector_scaling_2": round(rates[2] / rates[1], 3)}
 
 
+MISSION_TOPICS = ("step_result", "esdf_submap", "new_voxels", "collision", "pose")
+
+
+def recorder(steps: int) -> dict:
+    """recorder_node taking the mapper's mission topics while the mapper runs lockstep at full speed."""
+    import tempfile
+
+    import rclpy
+    from rclpy.node import Node
+
+    from mav_explore_bag.reader import BagReader
+    from mav_explore_cli.processes import NodeProcess
+    from mav_explore_mapper.client import MapperClient
+    folder = Path(tempfile.mkdtemp(prefix="mav_explore_bench_"))
+    topics = "[" + ", ".join(f"/{t}" for t in MISSION_TOPICS) + "]"
+    rec = NodeProcess.ros2_run("recorder_node", ["-p", f"output:={folder / 'bag'}", "-p", f"topics:={topics}",
+                                                 "-p", "discovery_period:=0.1"], folder)
+    mapper = NodeProcess.ros2_run("mapper_node", ["-p", "world:=primitives:seed=1"], folder)
+    rclpy.init()
+    node = Node("mav_explore_bench")
+    try:
+        client = MapperClient(node, timeout=30.0)
+        client.wait_ready()
+        client.spin_until(lambda: all(any(i.node_name == "recorder_node"
+                                          for i in node.get_subscriptions_info_by_topic(f"/{t}"))
+                                      for t in MISSION_TOPICS), "recorder_node's subscriptions", 30.0)
+        client.reset(seed=1)
+        actions = np.random.default_rng(1).integers(0, 4, size=steps)
+        start = time.perf_counter()
+        for a in tqdm(actions, desc="recorder under lockstep", unit="step", leave=False):
+            client.step(int(a))
+        elapsed = time.perf_counter() - start
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        rec.stop(timeout=10.0)
+        mapper.stop()
+    counts = {t.name: t.count for t in BagReader(folder / "bag").topics().values()}
+    size = sum(f.stat().st_size for f in (folder / "bag").glob("*.mcap"))
+    recorded_bytes = sum(len(m.data) for m in BagReader(folder / "bag").messages())
+    lost = sum(max(0, steps + 1 - counts.get(f"/{t}", 0)) for t in MISSION_TOPICS)
+    return {"recorder_msgs_per_s": round(sum(counts.values()) / elapsed, 1),
+            "recorder_mb_per_s": round(recorded_bytes / elapsed / 1e6, 2),
+            "recorder_messages_lost": int(lost),
+            "recorder_file_mb": round(size / 1e6, 2),
+            "recorder_lockstep_steps_per_s": round(steps / elapsed, 1)}
+
+
 BENCHMARKS = {"mapper_core": (mapper_core, 5000), "mapper_scaling": (mapper_scaling, 3000),
               "ros_lockstep": (ros_lockstep, 3000), "env_local": (env_local, 5000),
-              "env_vector": (env_vector, 2000)}
+              "env_vector": (env_vector, 2000), "recorder": (recorder, 3000)}
 
 
 def machine() -> dict:

@@ -1,13 +1,14 @@
 """`mav-explore demo`: the project end to end as it stands.
 
-A mapper_node runs in its own process on a real map; this process drives it over ROS topics, lockstep, with a
-random policy that never repeats a move that was just refused, then draws the coverage curve and the trajectory
-over the map the mapper published. (The learned agent and the frontier planner take the policy's place as they
-land.)
+A mapper_node runs in its own process on a real map and a recorder_node records the mission to an MCAP bag;
+this process drives the mapper over ROS topics, lockstep, with a random policy that never repeats a move that
+was just refused, then draws the coverage curve and the trajectory over the map the mapper published, and checks
+the bag. (The learned agent and the frontier planner take the policy's place as they land.)
 """
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,7 @@ def run(args) -> int:
     from nav_msgs.msg import OccupancyGrid
     from rclpy.node import Node
 
+    from mav_explore_bag.reader import check
     from mav_explore_cli import plots
     from mav_explore_cli.processes import NodeProcess
     from mav_explore_mapper.client import MapperClient
@@ -47,6 +49,11 @@ def run(args) -> int:
 
     args.output.mkdir(parents=True, exist_ok=True)
     print(f"demo: mapper_node on '{args.world}', {args.steps} steps of a random policy over ROS")
+    bag = args.output / "bag"
+    if bag.exists():
+        shutil.rmtree(bag)
+    recorder = NodeProcess.ros2_run("recorder_node", ["-p", f"output:={bag}", "-p", "discovery_period:=0.1", "-p",
+                                                      "topics:=[/step_result, /action, /map, /pose]"], args.output)
     mapper = NodeProcess.ros2_run("mapper_node", ["-p", f"world:={args.world}", "-p", "map_period:=0.2"],
                                   args.output)
     rclpy.init()
@@ -54,6 +61,9 @@ def run(args) -> int:
     try:
         client = MapperClient(node, timeout=30.0)
         client.wait_ready()
+        client.spin_until(lambda: all(any(i.node_name == "recorder_node"
+                                          for i in node.get_subscriptions_info_by_topic(t))
+                                      for t in ("/step_result", "/map")), "recorder_node's subscriptions", 30.0)
         maps: list[OccupancyGrid] = []
         node.create_subscription(OccupancyGrid, "map", maps.append, MAP_QOS)
         response = client.reset(seed=args.seed, world=args.world)
@@ -76,6 +86,7 @@ def run(args) -> int:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+        recorder.stop(timeout=10.0)
         mapper.stop()
 
     grid = maps[-1]
@@ -89,9 +100,14 @@ def run(args) -> int:
     plots.trajectory_plot(truth, known, origin, grid.info.resolution, np.array(poses),
                           args.output / "trajectory.png", title=f"{args.steps} steps, final coverage "
                                                                 f"{coverage[-1]:.2f}")
+    healthy, report, contents = check(bag)
     summary = {"world": args.world, "steps": args.steps, "final_coverage": round(float(coverage[-1]), 4),
                "collisions": int(collisions), "known_voxels": int(result.known_voxels),
-               "pictures": [str(args.output / "coverage.png"), str(args.output / "trajectory.png")]}
+               "pictures": [str(args.output / "coverage.png"), str(args.output / "trajectory.png")],
+               "bag": str(bag), "bag_healthy": healthy, "bag_topics": contents["topics"]}
     (args.output / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
-    return 0
+    for line in report:
+        print(line)
+    print(f"replay it: replay_node --ros-args -p bag:={bag}   or: mav-explore bag export {bag}")
+    return 0 if healthy else 1

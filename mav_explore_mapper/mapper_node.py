@@ -27,7 +27,8 @@ from mav_explore_mapper.mapper import ACTION_DIRECTIONS, CommandError, Mapper, S
 from mav_explore_mapper.ros_node import StartupError, declare, spin_node
 from mav_explore_mapper.worlds import WorldSpecError, make_world
 
-LOCKSTEP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# Deep enough that a recorder (a reliable reader) may fall 100 messages behind without losing any.
+LOCKSTEP_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 

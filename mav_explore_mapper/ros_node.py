@@ -16,6 +16,9 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 
+DRAIN_LIMIT_S = 2.5  # nodes exit within 3 s of a signal, draining included
+
+
 class StartupError(RuntimeError):
     """A node cannot start with the parameters it was given; the message names the parameter."""
 
@@ -42,8 +45,9 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
 
     rclpy's default signal handlers turn both signals into a shutdown that ends spin() (or whatever the node was
     doing while it was being built). With `drain_s`, the signals only ask to stop: the node goes on taking what
-    has already arrived for drain_s seconds (a recorder's last messages), then exits. A StartupError ends the
-    process with exit code 2 and its message on stderr.
+    has already arrived (a recorder's last messages) until its `activity()` count has not changed for drain_s
+    seconds, within DRAIN_LIMIT_S in all, then exits. A StartupError ends the process with exit code 2 and its
+    message on stderr.
     """
     rclpy.init(args=sys.argv if args is None else args,
                signal_handler_options=SignalHandlerOptions.NO if drain_s else SignalHandlerOptions.ALL)
@@ -59,9 +63,12 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
             executor.add_node(node)
             while not stop.is_set() and rclpy.ok():
                 executor.spin_once(timeout_sec=0.1)
-            deadline = time.monotonic() + drain_s
-            while time.monotonic() < deadline and rclpy.ok():
+            limit = time.monotonic() + DRAIN_LIMIT_S
+            quiet_until, seen = time.monotonic() + drain_s, node.activity()
+            while time.monotonic() < min(quiet_until, limit) and rclpy.ok():
                 executor.spin_once(timeout_sec=0.02)
+                if node.activity() != seen:
+                    quiet_until, seen = time.monotonic() + drain_s, node.activity()
         else:
             rclpy.spin(node)
     except StartupError as exc:

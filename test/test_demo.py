@@ -1,0 +1,20 @@
+"""`make demo`'s command, shortened: a mapper and a recorder as processes, a mission over ROS, pictures, a bag."""
+from __future__ import annotations
+
+import json
+import subprocess
+
+from conftest import MAPS, REPO, ros2_run_path
+
+
+def test_the_demo_explores_a_real_map_over_ros_and_records_it(tmp_path):
+    world = f"map:{MAPS / 'aws_small_house' / 'map.yaml'}"
+    result = subprocess.run([ros2_run_path("mav-explore"), "demo", "--steps", "150", "--world", world,
+                             "--output", str(tmp_path)], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["steps"] == 150 and 0.0 < summary["final_coverage"] <= 1.0 and summary["bag_healthy"]
+    assert summary["bag_topics"]["/step_result"]["count"] >= 151
+    assert summary["bag_topics"]["/action"]["count"] == 150
+    for picture in ("coverage.png", "trajectory.png"):
+        assert (tmp_path / picture).read_bytes()[:4] == b"\x89PNG"
