@@ -18,6 +18,8 @@ def add_parser(commands) -> None:
     parser.add_argument("--output", type=Path, default=Path("models/autoencoder.pt"),
                         help="checkpoint path (the shipped one is mav_explore_rl/models/autoencoder.pt)")
     parser.add_argument("--pictures", type=Path, default=Path("autoencoder_output"))
+    parser.add_argument("--reevaluate", type=Path, metavar="CHECKPOINT",
+                        help="do not train: measure this checkpoint again on --held-out submaps, store the verdict")
     parser.set_defaults(run=run)
 
 
@@ -26,9 +28,9 @@ def run(args) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mav_explore_rl.autoencoder import TrainingConfig, example_frames, train
+    from mav_explore_rl.autoencoder import TrainingConfig, example_frames, reevaluate, train
     config = TrainingConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TrainingConfig)})
-    result = train(config, args.output)
+    result = reevaluate(args.reevaluate, config.held_out) if args.reevaluate else train(config, args.output)
     examples = result.pop("examples")
     args.pictures.mkdir(parents=True, exist_ok=True)
     rows = example_frames(examples, 2.0)

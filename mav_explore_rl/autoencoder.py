@@ -56,7 +56,7 @@ class DenoisingAutoencoder(nn.Module):
 @dataclass(frozen=True)
 class TrainingConfig:
     samples: int = 5000
-    held_out: int = 500
+    held_out: int = 1500  # 15 worlds: fewer let the verdict depend on which worlds were drawn
     epochs: int = 12
     batch_size: int = 32
     learning_rate: float = 2e-3
@@ -130,12 +130,23 @@ def _predict(model: nn.Module, inputs: np.ndarray, batch_size: int = 64) -> np.n
     return np.concatenate(out)
 
 
+def evaluate(model: nn.Module, config: TrainingConfig) -> tuple[dict, dict]:
+    """Wall IoU of threshold-only and of the model on held-out submaps from worlds that training never saw;
+    returns the metrics and a few examples for a picture."""
+    inputs, targets = sample_pairs(config.held_out, config.seed + 10**6, config.steps_per_sample,
+                                   desc="held-out submaps")
+    denoised = _predict(model, inputs)
+    threshold_only = wall_iou(inputs[:, 0], inputs, targets)
+    with_model = wall_iou(denoised, inputs, targets)
+    metrics = {"wall_iou_threshold_only": round(threshold_only, 4), "wall_iou_autoencoder": round(with_model, 4),
+               "autoencoder_wins": with_model > threshold_only, "held_out_submaps": config.held_out}
+    return metrics, {"noisy": inputs[:4], "denoised": denoised[:4], "clean": targets[:4]}
+
+
 def train(config: TrainingConfig, output: Path) -> dict:
     """Sample, train, measure on held-out submaps from other worlds, write the checkpoint; returns the metrics."""
     torch.manual_seed(config.seed)
     inputs, targets = sample_pairs(config.samples, config.seed, config.steps_per_sample, desc="training submaps")
-    test_inputs, test_targets = sample_pairs(config.held_out, config.seed + 10**6, config.steps_per_sample,
-                                             desc="held-out submaps")
     model = DenoisingAutoencoder(config.width)
     optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     x, y = torch.from_numpy(inputs), torch.from_numpy(targets)
@@ -158,17 +169,24 @@ def train(config: TrainingConfig, output: Path) -> dict:
             optimiser.step()
             total += loss.item() * len(idx)
         history.append(total / len(x))
-    threshold_only = wall_iou(test_inputs[:, 0], test_inputs, test_targets)
-    denoised = wall_iou(_predict(model, test_inputs), test_inputs, test_targets)
-    metrics = {"wall_iou_threshold_only": round(threshold_only, 4), "wall_iou_autoencoder": round(denoised, 4),
-               "autoencoder_wins": denoised > threshold_only, "train_loss": [round(v, 6) for v in history],
-               "held_out_submaps": config.held_out, "training_submaps": config.samples}
+    metrics, examples = evaluate(model, config)
+    metrics.update(train_loss=[round(v, 6) for v in history], training_submaps=config.samples)
     output.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"state_dict": model.state_dict(), "training": dataclasses.asdict(config),
                 "mapper": dataclasses.asdict(MapperConfig()), "wall_threshold": DEFAULT_WALL_THRESHOLD,
                 "metrics": metrics}, output)
-    examples = {"noisy": test_inputs[:4], "denoised": _predict(model, test_inputs[:4]), "clean": test_targets[:4]}
     return {**metrics, "checkpoint": str(output), "examples": examples}
+
+
+def reevaluate(path: Path, held_out: int) -> dict:
+    """Measure a checkpoint again on `held_out` held-out submaps and store the new verdict in it."""
+    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    config = dataclasses.replace(TrainingConfig(**checkpoint["training"]), held_out=held_out)
+    metrics, examples = evaluate(Denoiser(path).model, config)
+    checkpoint["metrics"].update(metrics)
+    checkpoint["training"] = dataclasses.asdict(config)
+    torch.save(checkpoint, path)
+    return {**checkpoint["metrics"], "checkpoint": str(path), "examples": examples}
 
 
 class Denoiser:

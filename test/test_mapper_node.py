@@ -184,9 +184,9 @@ def test_live_mode_maps_another_stacks_scans_and_turns_actions_into_goals(start_
     def exchange(scan, accept):
         """Publish the scan (again, on best-effort topics) until the mapper answers with a result `accept`s."""
         start = len(results)
-        odom_pub.publish(odom)
 
         def answered():
+            odom_pub.publish(odom)
             scan_pub.publish(scan)
             return next((r for r in results[start:] if accept(r)), None)
         return wait_until(answered, 10, "a live step_result", spin_node=ros)
