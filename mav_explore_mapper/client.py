@@ -32,6 +32,7 @@ class MapperClient:
         self._subscription = node.create_subscription(StepResult, self.result_topic, self._on_result, LOCKSTEP_QOS)
         self._reset_client = node.create_client(ResetEpisode, self.reset_service)
         self.next_step_id = 1
+        self.cancelled = lambda: False  # a node shutting down sets this, so that no wait outlives it
 
     def close(self) -> None:
         self.node.destroy_publisher(self._action_pub)
@@ -44,6 +45,8 @@ class MapperClient:
     def spin_until(self, condition, what: str, timeout: float | None) -> None:
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
         while not condition():
+            if self.cancelled():
+                raise MapperUnavailable(f"stopped waiting for {what}: shutting down")
             if time.monotonic() > deadline:
                 raise MapperUnavailable(f"no answer on {what} within {self.timeout if timeout is None else timeout} s"
                                         " (is mapper_node running in this ROS domain and namespace?)")

@@ -40,37 +40,52 @@ def declare(node: Node, name: str, default: Any, description: str, low: float | 
         raise StartupError(f"parameter '{name}' refused: {exc}{allowed}") from exc
 
 
-def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_s: float = 0.0) -> int:
+_stop = threading.Event()
+
+
+def stop_requested() -> bool:
+    """True once SIGINT or SIGTERM arrived in a node run with `own_signals`: long waits should give up."""
+    return _stop.is_set()
+
+
+def _drain(executor: SingleThreadedExecutor, node: Node, quiet_s: float) -> None:
+    limit = time.monotonic() + DRAIN_LIMIT_S
+    quiet_until, seen = time.monotonic() + quiet_s, node.activity()
+    while time.monotonic() < min(quiet_until, limit) and rclpy.ok():
+        executor.spin_once(timeout_sec=0.02)
+        if node.activity() != seen:
+            quiet_until, seen = time.monotonic() + quiet_s, node.activity()
+
+
+def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_s: float = 0.0,
+              own_signals: bool = False) -> int:
     """Build a node and spin it until SIGINT/SIGTERM or shutdown; always destroy it and shut rclpy down.
 
     rclpy's default signal handlers turn both signals into a shutdown that ends spin() (or whatever the node was
-    doing while it was being built). With `drain_s`, the signals only ask to stop: the node goes on taking what
-    has already arrived (a recorder's last messages) until its `activity()` count has not changed for drain_s
-    seconds, within DRAIN_LIMIT_S in all, then exits. A StartupError ends the process with exit code 2 and its
-    message on stderr.
+    doing while it was being built). With `own_signals`, the signals only ask to stop (`stop_requested()`), so
+    that a callback that waits on another rclpy context is not torn apart mid-call. With `drain_s` as well, the
+    node goes on taking what has already arrived (a recorder's last messages) until its `activity()` count has
+    not changed for drain_s seconds, within DRAIN_LIMIT_S in all, then exits. A StartupError ends the process
+    with exit code 2 and its message on stderr.
     """
+    own_signals = own_signals or drain_s > 0
     rclpy.init(args=sys.argv if args is None else args,
-               signal_handler_options=SignalHandlerOptions.NO if drain_s else SignalHandlerOptions.ALL)
-    stop = threading.Event()
-    if drain_s:
+               signal_handler_options=SignalHandlerOptions.NO if own_signals else SignalHandlerOptions.ALL)
+    if own_signals:
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+            signal.signal(sig, lambda *_: _stop.set())
     node = None
     try:
         node = factory()
-        if drain_s:
+        if not own_signals:
+            rclpy.spin(node)
+        else:
             executor = SingleThreadedExecutor()
             executor.add_node(node)
-            while not stop.is_set() and rclpy.ok():
+            while not _stop.is_set() and rclpy.ok():
                 executor.spin_once(timeout_sec=0.1)
-            limit = time.monotonic() + DRAIN_LIMIT_S
-            quiet_until, seen = time.monotonic() + drain_s, node.activity()
-            while time.monotonic() < min(quiet_until, limit) and rclpy.ok():
-                executor.spin_once(timeout_sec=0.02)
-                if node.activity() != seen:
-                    quiet_until, seen = time.monotonic() + drain_s, node.activity()
-        else:
-            rclpy.spin(node)
+            if drain_s:
+                _drain(executor, node, drain_s)
     except StartupError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -15,7 +15,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from mav_explore_mapper.client import MapperUnavailable
-from mav_explore_mapper.ros_node import StartupError, declare, spin_node
+from mav_explore_mapper.ros_node import StartupError, declare, spin_node, stop_requested
 
 POLICIES = ("random",)
 
@@ -39,6 +39,7 @@ class EnvNode(Node):
         from mav_explore_rl.env import MavExploreEnv
         self.env = MavExploreEnv(transport="ros", world=world, namespace=mapper_namespace or self.get_namespace(),
                                  timeout=timeout, render_mode="rgb_array")
+        self.env.transport.client.cancelled = stop_requested
         self.rng = np.random.default_rng(seed)
         self.observation_pub = self.create_publisher(
             Image, "observation", QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
@@ -85,7 +86,8 @@ class EnvNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return spin_node(EnvNode, args)
+    # Its steps wait on the environment's own rclpy context: signals must only ask it to stop (see spin_node).
+    return spin_node(EnvNode, args, own_signals=True)
 
 
 if __name__ == "__main__":
