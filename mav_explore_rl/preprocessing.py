@@ -22,11 +22,20 @@ DEFAULT_WALL_THRESHOLD = 230
 
 
 def normalise_esdf(esdf: np.ndarray, max_distance: float) -> np.ndarray:
-    return np.clip((esdf + max_distance) / (2.0 * max_distance), 0.0, 1.0).astype(np.float32)
+    normalised = (esdf + np.float32(max_distance)) * np.float32(0.5 / max_distance)
+    return np.clip(normalised, 0.0, 1.0, out=normalised).astype(np.float32, copy=False)
 
 
 def colour_map(normalised: np.ndarray) -> np.ndarray:
     return 255.0 * np.clip(4.0 * (normalised - 0.25), 0.0, 1.0)
+
+
+def wall_level(wall_threshold: float) -> float:
+    """The normalised ESDF below which the colour map falls below `wall_threshold` (0 < threshold <= 255).
+
+    The colour map is monotone, so thresholding its output equals thresholding its input here; the step uses
+    this and saves computing the colour map of every cell."""
+    return 0.25 + wall_threshold / (4.0 * 255.0)
 
 
 def observation_frame(esdf: np.ndarray, occupancy: np.ndarray, max_distance: float,
@@ -36,7 +45,7 @@ def observation_frame(esdf: np.ndarray, occupancy: np.ndarray, max_distance: flo
     normalised = normalise_esdf(esdf, max_distance)
     if denoiser is not None:
         normalised = denoiser(np.where(known, normalised, 0.0).astype(np.float32), known)
-    walls = known & (colour_map(normalised) < wall_threshold)
+    walls = known & (normalised < wall_level(wall_threshold))
     frame = np.empty((2,) + esdf.shape, dtype=np.uint8)
     np.multiply(known, 255, out=frame[0], casting="unsafe")
     np.multiply(walls, 255, out=frame[1], casting="unsafe")

@@ -18,7 +18,7 @@ import mav_explore_rl  # noqa: F401  (registers MavExplore-v0)
 from mav_explore_mapper.client import MapperUnavailable
 from mav_explore_mapper.mapper import FREE, OCCUPIED, UNKNOWN
 from mav_explore_rl.env import EnvConfig, MavExploreEnv, step_reward
-from mav_explore_rl.preprocessing import FrameStack, colour_map, normalise_esdf, observation_frame
+from mav_explore_rl.preprocessing import FrameStack, colour_map, normalise_esdf, observation_frame, wall_level
 
 UP, DOWN, RIGHT, LEFT = range(4)
 FAKE_MAPPER = [sys.executable, str(Path(__file__).with_name("fake_mapper.py"))]
@@ -46,6 +46,12 @@ def test_colour_map_and_thresholds_on_a_hand_made_map():
     assert frame[1].tolist() == [[255, 255, 0], [0, 0, 0]]  # walls: known and inside an obstacle
     # A threshold below the thin wall's colour (204) keeps only the deep inside.
     assert observation_frame(esdf, occupancy, 2.0, wall_threshold=150)[1].tolist() == [[255, 0, 0], [0, 0, 0]]
+
+
+def test_the_wall_threshold_on_the_colour_map_equals_its_level_on_the_esdf():
+    normalised = normalise_esdf(np.random.default_rng(0).uniform(-2.5, 2.5, (128, 128)).astype(np.float32), 2.0)
+    for threshold in (1, 64, 150, 204, 230, 255):
+        assert ((colour_map(normalised) < threshold) == (normalised < wall_level(threshold))).all(), threshold
 
 
 def test_a_denoiser_sees_the_masked_esdf_and_the_mask():
