@@ -20,6 +20,12 @@ from mav_explore_bag.writer import COMPRESSION, BagWriteError, BagWriter
 from mav_explore_mapper.ros_node import StartupError, declare, spin_node
 
 
+def is_recording(node: Node, topics, recorder: str = "recorder_node") -> bool:
+    """Whether a recorder node has subscribed to every one of `topics` (a graph query, for waiting on)."""
+    return all(any(info.node_name == recorder for info in node.get_subscriptions_info_by_topic(topic))
+               for topic in topics)
+
+
 def default_output() -> str:
     return str(Path("bags") / time.strftime("mav_explore_%Y_%m_%d-%H_%M_%S"))
 

@@ -154,6 +154,7 @@ def recorder(steps: int) -> dict:
     from rclpy.node import Node
 
     from mav_explore_bag.reader import BagReader
+    from mav_explore_bag.recorder_node import is_recording
     from mav_explore_cli.processes import NodeProcess
     from mav_explore_mapper.client import MapperClient
     folder = Path(tempfile.mkdtemp(prefix="mav_explore_bench_"))
@@ -166,9 +167,8 @@ def recorder(steps: int) -> dict:
     try:
         client = MapperClient(node, timeout=30.0)
         client.wait_ready()
-        client.spin_until(lambda: all(any(i.node_name == "recorder_node"
-                                          for i in node.get_subscriptions_info_by_topic(f"/{t}"))
-                                      for t in MISSION_TOPICS), "recorder_node's subscriptions", 30.0)
+        client.spin_until(lambda: is_recording(node, [f"/{t}" for t in MISSION_TOPICS]),
+                          "recorder_node's subscriptions", 30.0)
         client.reset(seed=1)
         actions = np.random.default_rng(1).integers(0, 4, size=steps)
         start = time.perf_counter()

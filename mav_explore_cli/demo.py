@@ -40,6 +40,7 @@ def run(args) -> int:
     from rclpy.node import Node
 
     from mav_explore_bag.reader import check
+    from mav_explore_bag.recorder_node import is_recording
     from mav_explore_cli import plots
     from mav_explore_cli.processes import NodeProcess
     from mav_explore_mapper.client import MapperClient
@@ -61,9 +62,8 @@ def run(args) -> int:
     try:
         client = MapperClient(node, timeout=30.0)
         client.wait_ready()
-        client.spin_until(lambda: all(any(i.node_name == "recorder_node"
-                                          for i in node.get_subscriptions_info_by_topic(t))
-                                      for t in ("/step_result", "/map")), "recorder_node's subscriptions", 30.0)
+        client.spin_until(lambda: is_recording(node, ["/step_result", "/action", "/map"]),
+                          "recorder_node's subscriptions", 30.0)
         maps: list[OccupancyGrid] = []
         node.create_subscription(OccupancyGrid, "map", maps.append, MAP_QOS)
         response = client.reset(seed=args.seed, world=args.world)

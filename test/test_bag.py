@@ -14,6 +14,7 @@ from conftest import wait_until
 
 from mav_explore_bag.definitions import complete_definition
 from mav_explore_bag.reader import BagReader, check
+from mav_explore_bag.recorder_node import is_recording
 from mav_explore_bag.writer import BagWriter
 from mav_explore_cli.processes import ros2_run_path
 from mav_explore_mapper.client import MapperClient
@@ -28,11 +29,7 @@ def mav_explore(*args: str) -> subprocess.CompletedProcess:
 
 
 def wait_recording(ros, topics: list[str], timeout: float = 30.0) -> None:
-    """Until the recorder has subscribed to every one of `topics`."""
-    def subscribed():
-        return all(any(i.node_name == "recorder_node" for i in ros.get_subscriptions_info_by_topic(t))
-                   for t in topics)
-    wait_until(subscribed, timeout, f"recorder_node on {topics}", spin_node=ros)
+    wait_until(lambda: is_recording(ros, topics), timeout, f"recorder_node on {topics}", spin_node=ros)
 
 
 def test_complete_definitions_carry_every_dependency_once():
@@ -67,11 +64,8 @@ def mission(tmp_path_factory):
     try:
         client = MapperClient(node, "/uav1", timeout=30.0, executor=executor)
         client.wait_ready()
-
-        def subscribed():
-            return all(any(i.node_name == "recorder_node" for i in node.get_subscriptions_info_by_topic(f"/uav1/{t}"))
-                       for t in MISSION_TOPICS + ("map",))
-        client.spin_until(subscribed, "recorder_node subscribing to /uav1 topics", 30.0)
+        client.spin_until(lambda: is_recording(node, [f"/uav1/{t}" for t in MISSION_TOPICS + ("map",)]),
+                          "recorder_node subscribing to /uav1 topics", 30.0)
         reset = client.reset(seed=3)
         results = [reset.initial] + [client.step(int(a)) for a in np.random.default_rng(3).integers(0, 4, STEPS)]
         assert recorder.stop(signal.SIGINT, timeout=10.0) < 10.0, recorder.output()
