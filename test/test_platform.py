@@ -56,9 +56,11 @@ def node_arguments(tmp_path):
             "recorder_node": ["-p", f"output:={tmp_path / 'recorded'}"]}
 
 
-def test_nodes_run_from_the_ament_index(start_node, ros, node_arguments):
+def test_nodes_run_from_the_ament_index_with_their_config_files(start_node, ros, node_arguments):
     for name in node_executables():
-        process = start_node(name, node_arguments.get(name, []))
+        config = REPO / "config" / f"{name}.yaml"
+        assert config.is_file(), f"config/{name}.yaml is missing"
+        process = start_node(name, ["--params-file", str(config), *node_arguments.get(name, [])])
         assert process.proc.poll() is None
 
 
