@@ -1,4 +1,4 @@
-# mapper_node parameters (defaults). Run with: ros2 run mav_explore mapper_node --ros-args --params-file config/mapper.yaml
+# mapper_node parameters (defaults). Run with: ros2 run mav_explore mapper_node --ros-args --params-file config/mapper_node.yaml
 mapper_node:
   ros__parameters:
     mode: sim                    # sim: simulated world and sensor; live: integrate scan at odom poses
