@@ -22,7 +22,7 @@ import numpy as np
 
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.mapper import ACTION_NAMES, StepOutput
-from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, Denoiser, FrameStack, observation_frame
+from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, DenoiseFn, FrameStack, observation_frame
 
 GENERATED_KINDS = ("primitives", "rooms")
 
@@ -68,15 +68,15 @@ class EpisodeRules:
         return reward, terminated, not terminated and self.steps >= self.config.max_episode_steps
 
 
-def resolve_denoiser(denoiser: Denoiser | str | None) -> Denoiser | None:
+def resolve_denoiser(denoiser: DenoiseFn | str | None) -> DenoiseFn | None:
     if denoiser is None or denoiser == "none":
         return None
     if denoiser == "default":
         from mav_explore_rl.autoencoder import default_denoiser
         return default_denoiser()
     if isinstance(denoiser, str):
-        from mav_explore_rl.autoencoder import Denoiser as TrainedDenoiser
-        return TrainedDenoiser(denoiser)
+        from mav_explore_rl.autoencoder import Denoiser
+        return Denoiser(denoiser)
     return denoiser
 
 
@@ -85,7 +85,7 @@ class MavExploreEnv(gym.Env):
 
     def __init__(self, transport: str = "local", world: str = "primitives", config: EnvConfig | None = None,
                  mapper_config: MapperConfig | None = None, namespace: str = "", timeout: float = 10.0,
-                 denoiser: Denoiser | str | None = "default", render_mode: str | None = None,
+                 denoiser: DenoiseFn | str | None = "default", render_mode: str | None = None,
                  **config_overrides: Any):
         """`denoiser`: "default" (the shipped auto-encoder where it beat threshold-only), None or "none"
         (threshold only), a checkpoint path, or any callable (masked normalised ESDF, mask) -> smoothed ESDF."""

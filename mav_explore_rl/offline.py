@@ -21,7 +21,7 @@ from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.mapper import ACTION_YAWS
 from mav_explore_mapper.ros_messages import step_output_from_message
 from mav_explore_rl.env import EnvConfig, EpisodeRules
-from mav_explore_rl.preprocessing import Denoiser, FrameStack, observation_frame
+from mav_explore_rl.preprocessing import DenoiseFn, FrameStack, observation_frame
 
 
 def action_of_yaw(yaw: float) -> int:
@@ -41,7 +41,7 @@ class Episode:
 
 def episodes_from_bag(path: str | Path, namespace: str = "", config: EnvConfig | None = None,
                       mapper_config: MapperConfig | None = None,
-                      denoiser: Denoiser | None = None) -> tuple[list[Episode], list[str]]:
+                      denoiser: DenoiseFn | None = None) -> tuple[list[Episode], list[str]]:
     """The episodes of a bag, and the reader's problems (a damaged bag gives the episodes before the damage)."""
     from rclpy.serialization import deserialize_message
     config, mapper_config = config or EnvConfig(), mapper_config or MapperConfig()

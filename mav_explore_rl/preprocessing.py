@@ -17,7 +17,7 @@ import numpy as np
 
 from mav_explore_mapper.mapper import UNKNOWN
 
-Denoiser = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (masked normalised ESDF, mask) -> smoothed ESDF
+DenoiseFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (masked normalised ESDF, mask) -> smoothed ESDF
 DEFAULT_WALL_THRESHOLD = 230
 
 
@@ -39,7 +39,7 @@ def wall_level(wall_threshold: float) -> float:
 
 
 def observation_frame(esdf: np.ndarray, occupancy: np.ndarray, max_distance: float,
-                      wall_threshold: float = DEFAULT_WALL_THRESHOLD, denoiser: Denoiser | None = None) -> np.ndarray:
+                      wall_threshold: float = DEFAULT_WALL_THRESHOLD, denoiser: DenoiseFn | None = None) -> np.ndarray:
     """(2, H, W) uint8: channel 0 the known mask, channel 1 the walls; 255 where set."""
     known = occupancy != UNKNOWN
     normalised = normalise_esdf(esdf, max_distance)
