@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -46,7 +47,7 @@ class NodeProcess:
     def output(self) -> str:
         return self.log.read_text(errors="replace")
 
-    def stop(self, sig: int = 2, timeout: float = 3.0) -> float:
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 3.0) -> float:
         """Signal the process by its PID (SIGINT by default) and wait; kill it after `timeout`.
 
         Returns the seconds it took to exit (inf when it had to be killed)."""

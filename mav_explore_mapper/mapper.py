@@ -43,6 +43,18 @@ class StepOutput:
     coverage: float  # NaN without a true world
 
 
+def check_scan_layout(ranges: int, intensities: int, angle_min: float, angle_max: float,
+                      angle_increment: float) -> None:
+    """CommandError unless a laser scan's arrays match its angles (sensor_msgs/LaserScan's layout)."""
+    if angle_increment == 0.0 or not math.isfinite(angle_increment):
+        raise CommandError(f"scan angle_increment {angle_increment!r} is not a usable step")
+    expected = int(round((angle_max - angle_min) / angle_increment)) + 1
+    if ranges != expected:
+        raise CommandError(f"scan has {ranges} ranges, its angles describe {expected}")
+    if intensities not in (0, ranges):
+        raise CommandError(f"scan has {intensities} intensities for {ranges} ranges")
+
+
 class PreparedWorld:
     """What the mapper derives once per world: clearance, spawn places and the reachable free cells."""
 

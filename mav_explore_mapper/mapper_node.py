@@ -23,7 +23,7 @@ from std_msgs.msg import Bool, Header, UInt32
 
 from mav_explore_mapper import ros_messages as conv
 from mav_explore_mapper.config import MapperConfig, check_setting, settings
-from mav_explore_mapper.mapper import ACTION_DIRECTIONS, CommandError, Mapper, StepOutput
+from mav_explore_mapper.mapper import ACTION_DIRECTIONS, CommandError, Mapper, StepOutput, check_scan_layout
 from mav_explore_mapper.ros_node import StartupError, declare, spin_node
 from mav_explore_mapper.worlds import WorldSpecError, make_world
 
@@ -195,13 +195,9 @@ class MapperNode(Node):
             self.get_logger().warning("scan before any odom: not integrated", throttle_duration_sec=5.0)
             return
         pose = self._odom.pose.pose
-        expected = int(round((msg.angle_max - msg.angle_min) / msg.angle_increment)) + 1 \
-            if msg.angle_increment != 0.0 else -1
         try:
-            if len(msg.ranges) != expected:
-                raise CommandError(f"scan has {len(msg.ranges)} ranges, its angles describe {expected}")
-            if len(msg.intensities) not in (0, len(msg.ranges)):
-                raise CommandError(f"scan has {len(msg.intensities)} intensities for {len(msg.ranges)} ranges")
+            check_scan_layout(len(msg.ranges), len(msg.intensities), msg.angle_min, msg.angle_max,
+                              msg.angle_increment)
             output = self.mapper.integrate_scan(
                 pose.position.x, pose.position.y, conv.yaw_of(pose), np.asarray(msg.ranges, dtype=np.float64),
                 msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max)

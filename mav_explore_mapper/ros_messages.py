@@ -62,7 +62,7 @@ def step_result_message(output: StepOutput, episode_id: int, resolution: float, 
     return msg
 
 
-def error_result_message(step_id: int, episode_id: int, error: str, pose: tuple[float, float, float] | None,
+def error_result_message(step_id: int, episode_id: int, error: str, pose: tuple[float, float, float],
                          known_voxels: int, header: Header) -> StepResult:
     """A refusal: the step id it answers, why, the unchanged pose and known count; the submap is left empty."""
     msg = StepResult()
@@ -73,8 +73,7 @@ def error_result_message(step_id: int, episode_id: int, error: str, pose: tuple[
     msg.error = error
     msg.known_voxels = int(known_voxels)
     msg.coverage = float("nan")
-    if pose is not None:
-        msg.pose = pose_message(*pose)
+    msg.pose = pose_message(*pose)
     return msg
 
 

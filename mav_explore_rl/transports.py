@@ -35,28 +35,23 @@ class LocalTransport:
 class RosTransport:
     """A mapper_node over its `action` / `step_result` topics and `reset` service, lockstep by step id.
 
-    It runs in an rclpy context of its own (no signal handlers taken from the application) unless it is given a
-    node to use. Failures raise MapperUnavailable or ValueError naming the topic or service.
+    It runs in an rclpy context of its own (no signal handlers taken from the application), so it works beside
+    any node of the caller's. Failures raise MapperUnavailable or ValueError naming the topic or service.
     """
 
-    def __init__(self, namespace: str = "", timeout: float = 10.0, node=None,
-                 mapper_config: MapperConfig | None = None):
+    def __init__(self, namespace: str = "", timeout: float = 10.0, mapper_config: MapperConfig | None = None):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
         from mav_explore_mapper.client import MapperClient
         self.config = mapper_config or MapperConfig()  # must match the node's parameters
-        self._context = None
-        executor = None
-        if node is None:
-            self._context = rclpy.Context()
-            rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
-            node = rclpy.create_node(f"mav_explore_env_{os.getpid()}_{id(self):x}", context=self._context)
-            executor = SingleThreadedExecutor(context=self._context)
-            executor.add_node(node)
-        self._node, self._executor = node, executor
-        self.client = MapperClient(node, namespace, timeout, executor)
+        self._context = rclpy.Context()
+        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
+        self._node = rclpy.create_node(f"mav_explore_env_{os.getpid()}_{id(self):x}", context=self._context)
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self._node)
+        self.client = MapperClient(self._node, namespace, timeout, self._executor)
 
     def reset(self, seed: int, world: str) -> StepOutput:
         from mav_explore_mapper.ros_messages import step_output_from_message
@@ -84,9 +79,10 @@ class RosTransport:
         return output
 
     def close(self) -> None:
+        if self._context is None:
+            return
         self.client.close()
-        if self._context is not None:
-            self._executor.shutdown()
-            self._node.destroy_node()
-            self._context.try_shutdown()
-            self._context = None
+        self._executor.shutdown()
+        self._node.destroy_node()
+        self._context.try_shutdown()
+        self._context = None

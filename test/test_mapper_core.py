@@ -206,3 +206,15 @@ def test_live_scans_build_a_map_and_bad_scans_are_refused():
     with pytest.raises(CommandError, match="outside"):
         mapper.integrate_scan(50.0, 0.0, 0.0, ranges, -math.pi, 0.01, 0.1, 8.0)
     assert (mapper.known_map()[0] == before).all()
+
+
+def test_laser_scan_layouts_that_do_not_add_up_are_refused():
+    from mav_explore_mapper.mapper import check_scan_layout
+    check_scan_layout(360, 0, -math.pi, math.pi - 2 * math.pi / 360, 2 * math.pi / 360)
+    check_scan_layout(360, 360, -math.pi, math.pi - 2 * math.pi / 360, 2 * math.pi / 360)
+    with pytest.raises(CommandError, match="359 ranges"):
+        check_scan_layout(359, 0, -math.pi, math.pi - 2 * math.pi / 360, 2 * math.pi / 360)
+    with pytest.raises(CommandError, match="intensities"):
+        check_scan_layout(360, 12, -math.pi, math.pi - 2 * math.pi / 360, 2 * math.pi / 360)
+    with pytest.raises(CommandError, match="angle_increment"):
+        check_scan_layout(360, 0, 0.0, 1.0, 0.0)
