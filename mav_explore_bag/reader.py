@@ -68,10 +68,12 @@ class BagReader:
                 self.problems.append(f"{file.name}: listed in metadata.yaml but missing")
                 continue
             with open(file, "rb") as stream:
+                good = 0  # where the last complete record (a chunk, say) that gave messages ended
                 try:
                     reader = NonSeekingReader(stream, validate_crcs=True)
                     # log_time_order=False streams; True would read (and lose) the whole file before yielding.
                     for schema, channel, message in reader.iter_messages(log_time_order=False):
+                        good = stream.tell()
                         if topics is not None and channel.topic not in topics:
                             continue
                         if schema is None or not schema.data:
@@ -79,8 +81,8 @@ class BagReader:
                         yield BagMessage(channel.topic, schema.name if schema else "", message.log_time,
                                          bytes(message.data))
                 except Exception as exc:  # noqa: BLE001  (mcap, lz4 and zstd each raise their own kinds)
-                    self._note(f"{file.name}: unreadable after byte {stream.tell()} of "
-                               f"{file.stat().st_size}: {type(exc).__name__}: {exc}")
+                    self._note(f"{file.name}: unreadable after byte {good} of {file.stat().st_size}: "
+                               f"{type(exc).__name__}: {exc}")
 
     def _note(self, problem: str) -> None:
         if problem not in self.problems:

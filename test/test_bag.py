@@ -2,6 +2,7 @@
 the graph, inspected, exported, damaged, filled to a full disk, and turned back into episodes."""
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 from collections import Counter
@@ -320,3 +321,81 @@ def test_a_bad_bag_path_is_refused_at_start_up():
     result = subprocess.run([ros2_run_path("replay_node"), "--ros-args", "-p", "bag:=/nonexistent/bag"],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "'bag'" in result.stderr
+
+
+def test_a_killed_recorder_loses_at_most_its_last_chunk(start_node, ros, tmp_path):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    recorder = start_node("recorder_node", ["-p", f"output:={tmp_path / 'bag'}", "-p", "topics:=[/chatter]",
+                                            "-p", "chunk_size:=4096", "-p", "compression:=none",
+                                            "-p", "discovery_period:=0.1"])
+    publisher = ros.create_publisher(String, "/chatter", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    wait_recording(ros, ["/chatter"])
+    for i in range(400):
+        publisher.publish(String(data=f"{i:05d}" + "z" * 90))
+    bag_file = tmp_path / "bag" / "bag_0.mcap"
+    # Wait until most of it reached the file (chunks are flushed as they fill), then kill without warning.
+    wait_until(lambda: bag_file.exists() and bag_file.stat().st_size > 30_000, 30, "chunks on disk",
+               spin_node=ros, process=recorder)
+    recorder.proc.send_signal(signal.SIGKILL)
+    recorder.proc.wait()
+    reader = BagReader(tmp_path / "bag")
+    readable = list(reader.messages())
+    assert len(readable) >= 250
+    # Reading stops at the first incomplete record: whatever lies after it is less than one chunk.
+    stops = [p for p in reader.problems if "unreadable after byte" in p]
+    if stops:  # (none when the kill fell exactly between two chunks)
+        stopped_at, size = (int(n) for n in re.search(r"after byte (\d+) of (\d+)", stops[0]).groups())
+        assert size - stopped_at <= 4096 + 512, stops
+    from rclpy.serialization import deserialize_message
+    texts = [deserialize_message(m.data, String).data[:5] for m in readable]
+    assert texts == [f"{i:05d}" for i in range(len(texts))]
+
+
+def test_duration_splits_and_replay_offset_and_unknown_types(tmp_path, monkeypatch, start_node, ros):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    import mav_explore_bag.writer as writer_module
+    clock = [0.0]
+    monkeypatch.setattr(writer_module.time, "monotonic", lambda: clock[0])
+    writer = BagWriter(tmp_path / "timed", max_seconds=1.0)
+    writer.add_topic("/chatter", "std_msgs/msg/String", "")
+    for i in range(30):
+        clock[0] = i * 0.1  # 3 s of recording
+        writer.write("/chatter", serialize_message(String(data=str(i))), int(i * 1e8))
+    writer.close()
+    monkeypatch.undo()
+    files = yaml.safe_load((tmp_path / "timed" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["files"]
+    assert len(files) == 3 and [f["message_count"] for f in files] == [10, 10, 10]
+    # Played from 2 s on: the last 10 messages only.
+    received = []
+    ros.create_subscription(String, "/chatter", received.append, QoSProfile(depth=100,
+                                                                           reliability=ReliabilityPolicy.RELIABLE))
+    replay = start_node("replay_node", ["-p", f"bag:={tmp_path / 'timed'}", "-p", "start_offset:=2.0",
+                                        "-p", "wait_for_subscribers:=true", "-p", "rate:=10.0"], wait=False)
+    wait_until(lambda: replay.proc.poll() is not None, 30, "the replay to finish", spin_node=ros)
+    wait_until(lambda: len(received) >= 10, 10, "the replayed messages", spin_node=ros)
+    assert [m.data for m in received] == [str(i) for i in range(20, 30)]
+    # A bag with a type that is not installed: listed and skipped, the rest plays.
+    from mcap.writer import Writer
+    (tmp_path / "mixed").mkdir()
+    with open(tmp_path / "mixed" / "mixed.mcap", "wb") as stream:
+        mcap = Writer(stream)
+        mcap.start(profile="ros2")
+        known = mcap.register_channel("/chatter", "cdr", mcap.register_schema(
+            "std_msgs/msg/String", "ros2msg", b"string data\n"), {"offered_qos_profiles": ""})
+        odd = mcap.register_channel("/thing", "cdr", mcap.register_schema(
+            "unknown_pkg/msg/Thing", "ros2msg", b"int32 value\n"), {"offered_qos_profiles": ""})
+        for i in range(3):
+            mcap.add_message(known, i, serialize_message(String(data=f"m{i}")), i)
+            mcap.add_message(odd, i, b"\x00\x01\x00\x00\x07\x00\x00\x00", i)
+        mcap.finish()
+    received.clear()
+    replay = start_node("replay_node", ["-p", f"bag:={tmp_path / 'mixed' / 'mixed.mcap'}",
+                                        "-p", "wait_for_subscribers:=true"], wait=False)
+    wait_until(lambda: replay.proc.poll() is not None, 30, "the mixed replay to finish", spin_node=ros)
+    assert replay.proc.returncode == 0 and "not playing '/thing'" in replay.output(), replay.output()
+    wait_until(lambda: len(received) >= 3, 10, "the known topic's messages", spin_node=ros)
+    assert [m.data for m in received] == ["m0", "m1", "m2"]
