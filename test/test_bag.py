@@ -6,7 +6,6 @@ import re
 import signal
 import subprocess
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -12,7 +12,7 @@ import gymnasium as gym
 from gymnasium.utils.env_checker import check_env as gym_check_env
 import numpy as np
 import pytest
-from conftest import MAPS, NodeProcess, wait_until
+from conftest import MAPS, wait_until
 
 import mav_explore_rl  # noqa: F401  (registers MavExplore-v0)
 from mav_explore_mapper.client import MapperUnavailable
