@@ -128,19 +128,22 @@ def check(path: str | Path) -> tuple[bool, list[str], dict]:
     for file in reader.files:
         if not file.is_file():
             continue
-        data = file.read_bytes()
-        if not data.startswith(MAGIC):
-            problems.append(f"{file.name}: not an MCAP file (bad magic)")
-            continue
-        if not data.endswith(MAGIC):
-            problems.append(f"{file.name}: truncated (no footer): the summary and index are missing")
-            continue
         with open(file, "rb") as stream:
+            head = stream.read(len(MAGIC))
+            stream.seek(max(file.stat().st_size - len(MAGIC), 0))
+            tail = stream.read()
+            if head != MAGIC:
+                problems.append(f"{file.name}: not an MCAP file (bad magic)")
+                continue
+            if tail != MAGIC:
+                problems.append(f"{file.name}: truncated (no footer): the summary and index are missing")
+                continue
+            stream.seek(0)
             try:
                 summary = SeekingReader(stream).get_summary()
             except (McapError, ValueError, EOFError) as exc:
-                summary = None
                 problems.append(f"{file.name}: summary unreadable: {exc}")
+                continue
         if summary is None:
             problems.append(f"{file.name}: no summary section (missing index)")
             continue

@@ -19,6 +19,7 @@ class MapperUnavailable(RuntimeError):
 
 class MapperClient:
     RESEND_S = 2.0
+
     def __init__(self, node: Node, namespace: str = "", timeout: float = 10.0, executor: Executor | None = None):
         """`executor` spins `node` while waiting (default: rclpy's global executor of the default context)."""
         self.node = node
@@ -43,12 +44,13 @@ class MapperClient:
         self._results[msg.step_id] = msg
 
     def spin_until(self, condition, what: str, timeout: float | None) -> None:
-        deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
+        timeout = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
         while not condition():
             if self.cancelled():
                 raise MapperUnavailable(f"stopped waiting for {what}: shutting down")
             if time.monotonic() > deadline:
-                raise MapperUnavailable(f"no answer on {what} within {self.timeout if timeout is None else timeout} s"
+                raise MapperUnavailable(f"no answer on {what} within {timeout} s"
                                         " (is mapper_node running in this ROS domain and namespace?)")
             rclpy.spin_once(self.node, executor=self.executor, timeout_sec=0.05)
 

@@ -16,7 +16,7 @@ from mav_explore_mapper import esdf as esdf_field
 from mav_explore_mapper import raycast
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.raycast import FREE, OCCUPIED, UNKNOWN  # noqa: F401  (re-exported cell states)
-from mav_explore_mapper.worlds import World
+from mav_explore_mapper.worlds import World, make_world
 
 UP, DOWN, RIGHT, LEFT = 0, 1, 2, 3
 ACTION_NAMES = ("up", "down", "right", "left")
@@ -103,6 +103,18 @@ class Mapper:
             raise ValueError(f"world '{world.spec}' is at {world.resolution} m, the mapper at "
                              f"{self.config.resolution} m")
         self.prepared = PreparedWorld(world, self.config)
+
+    def reconfigure(self, config: MapperConfig) -> None:
+        """Take new settings between episodes, keeping the episode count and the world (rebuilt only when the
+        resolution changed; what is derived from it, such as spawn places, follows the new robot radius)."""
+        if config == self.config:
+            return
+        world, episodes = (self.prepared.world if self.prepared else None), self.episode_id
+        self.__init__(config)
+        self.episode_id = episodes
+        if world is not None:
+            self.set_world(world if world.resolution == config.resolution
+                           else make_world(world.spec, config.resolution))
 
     def reset(self, seed: int, world: World | None = None,
               spawn: tuple[float, float] | None = None) -> StepOutput:

@@ -109,13 +109,7 @@ class MapperNode(Node):
         return seed
 
     def _reset_episode(self, seed: int) -> StepOutput:
-        config = self._config_from_parameters()
-        if config != self.mapper.config:
-            world = self.mapper.prepared.world if self.mapper.prepared is not None else None
-            episodes, self.mapper = self.mapper.episode_id, Mapper(config)
-            self.mapper.episode_id = episodes
-            if world is not None:
-                self.mapper.set_world(make_world(world.spec, config.resolution))
+        self.mapper.reconfigure(self._config_from_parameters())  # accepted parameter changes apply here
         self._last_step_id = 0
         return self.mapper.reset(seed)
 

@@ -133,7 +133,7 @@ class MavExploreEnv(gym.Env):
         self._last_action = -1
         observation = self._stack.reset(self._frame(output))
         self._last_output = output
-        return observation, self._info(output, 0.0)
+        return observation, self._info(output)
 
     def step(self, action):
         if not self.action_space.contains(action):
@@ -145,13 +145,13 @@ class MavExploreEnv(gym.Env):
         reward, terminated, truncated = self.rules.step(output.new_voxels, output.collision)
         self._last_action = int(action)
         self._last_output = output
-        return self._stack.push(self._frame(output)), reward, terminated, truncated, self._info(output, reward)
+        return self._stack.push(self._frame(output)), reward, terminated, truncated, self._info(output)
 
     def _frame(self, output: StepOutput) -> np.ndarray:
         return observation_frame(output.esdf, output.occupancy, self.transport.config.esdf_max_distance,
                                  self.config.wall_threshold, self.denoiser)
 
-    def _info(self, output: StepOutput, reward: float) -> dict:
+    def _info(self, output: StepOutput) -> dict:
         return {"new_voxels": output.new_voxels, "collision": output.collision, "coverage": output.coverage,
                 "pose": np.array(output.pose), "known_voxels": output.known_voxels,
                 "episode_step": self.rules.steps, "idle_steps": self.rules.idle_steps,
