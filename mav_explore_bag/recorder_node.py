@@ -17,7 +17,7 @@ from rclpy.parameter import Parameter
 from mav_explore_bag.definitions import UnknownMessageType, import_message_type
 from mav_explore_bag.qos import profiles_to_yaml, subscription_profile
 from mav_explore_bag.writer import COMPRESSION, BagWriteError, BagWriter
-from mav_explore_mapper.ros_node import StartupError, declare, spin_node
+from mav_explore_ros.runtime import StartupError, declare, spin_node
 
 
 def is_recording(node: Node, topics, recorder: str = "recorder_node") -> bool:

@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter
 from mav_explore_bag.definitions import UnknownMessageType, import_message_type
 from mav_explore_bag.qos import profile_from_yaml
 from mav_explore_bag.reader import BagReader
-from mav_explore_mapper.ros_node import StartupError, declare, spin_node
+from mav_explore_ros.runtime import StartupError, declare, spin_node
 
 
 class ReplayNode(Node):

@@ -61,7 +61,7 @@ def export(args) -> int:
     from mav_explore_bag.definitions import import_message_type
     from mav_explore_bag.reader import BagReader
     from mav_explore_cli import plots
-    from mav_explore_mapper.mapper import FREE, OCCUPIED, UNKNOWN
+    from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
     prefix = args.namespace.rstrip("/") + "/" if args.namespace else "/"
     result_topic, map_topic = f"{prefix}step_result", f"{prefix}map"
     reader = BagReader(args.bag)

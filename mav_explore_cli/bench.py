@@ -17,9 +17,9 @@ from tqdm import tqdm
 
 
 def _time_core_steps(spec: str, steps: int, seed: int = 0, label: str = "") -> np.ndarray:
-    from mav_explore_mapper.mapper import Mapper
+    from mav_explore_mapper.simulation import SimulatedMapper
     from mav_explore_mapper.worlds import make_world
-    mapper = Mapper()
+    mapper = SimulatedMapper()
     mapper.reset(seed, make_world(spec))
     actions = np.random.default_rng(seed).integers(0, 4, size=steps + 200)
     for a in actions[:200]:  # compile and warm caches

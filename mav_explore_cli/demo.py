@@ -44,8 +44,8 @@ def run(args) -> int:
     from mav_explore_cli import plots
     from mav_explore_cli.processes import NodeProcess
     from mav_explore_mapper.client import MapperClient
-    from mav_explore_mapper.mapper import FREE, OCCUPIED, UNKNOWN
-    from mav_explore_mapper.mapper_node import MAP_QOS
+    from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
+    from mav_explore_mapper.interface import MAP_QOS
     from mav_explore_mapper.worlds import make_world
 
     args.output.mkdir(parents=True, exist_ok=True)

@@ -9,7 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mav_explore_mapper.mapper import FREE, OCCUPIED  # noqa: E402
+from mav_explore_mapper.cells import FREE, OCCUPIED  # noqa: E402
 
 
 def coverage_plot(curves: dict[str, np.ndarray], path: Path, title: str = "Coverage") -> Path:

@@ -10,7 +10,9 @@ from mav_explore_msgs.srv import ResetEpisode
 from rclpy.executors import Executor
 from rclpy.node import Node
 
-from mav_explore_mapper.mapper_node import LOCKSTEP_QOS
+from mav_explore_mapper import interface as names
+from mav_explore_mapper.interface import LOCKSTEP_QOS
+from mav_explore_ros.names import namespaced
 
 
 class MapperUnavailable(RuntimeError):
@@ -25,9 +27,9 @@ class MapperClient:
         self.node = node
         self.timeout = timeout
         self.executor = executor
-        prefix = namespace.rstrip("/") + "/" if namespace else ""
         self.action_topic, self.result_topic, self.reset_service = (
-            f"{prefix}action", f"{prefix}step_result", f"{prefix}reset")
+            namespaced(namespace, names.ACTION_TOPIC), namespaced(namespace, names.STEP_RESULT_TOPIC),
+            namespaced(namespace, names.RESET_SERVICE))
         self._action_pub = node.create_publisher(ActionCommand, self.action_topic, LOCKSTEP_QOS)
         self._results: dict[int, StepResult] = {}
         self._subscription = node.create_subscription(StepResult, self.result_topic, self._on_result, LOCKSTEP_QOS)

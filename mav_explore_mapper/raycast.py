@@ -3,8 +3,8 @@ log-odds, the robot's swept footprint, and the clearance along a move.
 
 Positions are in metres relative to the world grid's corner; a knowledge grid is the world grid with `pad` cells
 of margin on every side, so that windows around the robot never leave it. Every kernel keeps the step's counters
-itself (cells that became known, of which reachable free ones, and the box of cells whose occupied state flipped),
-so nothing is recounted over the map.
+itself (cells that became known, how many of them lie in the coverage regions, and the box of cells whose occupied
+state flipped), so nothing is recounted over the map.
 """
 from __future__ import annotations
 
@@ -13,14 +13,16 @@ import math
 import numpy as np
 from numba import njit
 
-UNKNOWN, FREE, OCCUPIED = 0, 1, 2
+from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 
-# counters: [newly known, newly known and reachable free, flip box row0, col0, row1, col1]
-NEW_KNOWN, NEW_COVERED, FLIP_R0, FLIP_C0, FLIP_R1, FLIP_C1 = range(6)
+# counters: [newly known, of which observable, of which connected to the spawn, flip box row0, col0, row1, col1]
+NEW_KNOWN, NEW_COVERED, NEW_CONNECTED, FLIP_R0, FLIP_C0, FLIP_R1, FLIP_C1 = range(7)
+# Bits of a cell's coverage region (see ground_truth): observable from where the robot can go; free and connected.
+OBSERVABLE, CONNECTED = 1, 2
 
 
 def new_counters() -> np.ndarray:
-    counters = np.zeros(6, dtype=np.int64)
+    counters = np.zeros(7, dtype=np.int64)
     counters[FLIP_R0] = counters[FLIP_C0] = np.iinfo(np.int64).max
     counters[FLIP_R1] = counters[FLIP_C1] = -1
     return counters
@@ -69,7 +71,7 @@ def simulate_scan(blocked, resolution, x, y, angles, max_range, normal, uniform,
 
 
 @njit(cache=True)
-def _update_cell(logodds, state, reachable, stamp, stamp_value, r, c, delta, l_min, l_max, counters):
+def _update_cell(logodds, state, region, stamp, stamp_value, r, c, delta, l_min, l_max, counters):
     if r < 0 or c < 0 or r >= state.shape[0] or c >= state.shape[1] or stamp[r, c] == stamp_value:
         return
     stamp[r, c] = stamp_value
@@ -80,8 +82,10 @@ def _update_cell(logodds, state, reachable, stamp, stamp_value, r, c, delta, l_m
     state[r, c] = new
     if old == UNKNOWN:
         counters[NEW_KNOWN] += 1
-        if reachable[r, c]:
+        if region[r, c] & OBSERVABLE:
             counters[NEW_COVERED] += 1
+        if region[r, c] & CONNECTED:
+            counters[NEW_CONNECTED] += 1
     if (old == OCCUPIED) != (new == OCCUPIED):
         counters[FLIP_R0] = min(counters[FLIP_R0], r)
         counters[FLIP_C0] = min(counters[FLIP_C0], c)
@@ -90,7 +94,7 @@ def _update_cell(logodds, state, reachable, stamp, stamp_value, r, c, delta, l_m
 
 
 @njit(cache=True)
-def integrate_rays(logodds, state, reachable, stamp, scan, pad, resolution, x, y, angles, ranges, hits,
+def integrate_rays(logodds, state, region, stamp, scan, pad, resolution, x, y, angles, ranges, hits,
                    l_miss, l_hit, l_min, l_max, counters):
     """Free updates for every cell a ray passes before its end, then an occupied update at each hit's end cell.
 
@@ -113,7 +117,7 @@ def integrate_rays(logodds, state, reachable, stamp, scan, pad, resolution, x, y
             # Rays fan out from one cell, so most cells near the robot were already updated by this scan:
             # skip them before the (not inlined, argument-heavy) call.
             if stamp[cy, cx] != free_stamp:
-                _update_cell(logodds, state, reachable, stamp, free_stamp, cy, cx, l_miss, l_min, l_max, counters)
+                _update_cell(logodds, state, region, stamp, free_stamp, cy, cx, l_miss, l_min, l_max, counters)
             if tx < ty:
                 t, tx, cx = tx, tx + ddx, cx + sx
             else:
@@ -124,11 +128,11 @@ def integrate_rays(logodds, state, reachable, stamp, scan, pad, resolution, x, y
             reach = ranges[i] / resolution - 1e-6
             r = int(math.floor(py + reach * math.sin(angles[i])))
             c = int(math.floor(px + reach * math.cos(angles[i])))
-            _update_cell(logodds, state, reachable, stamp, hit_stamp, r, c, l_hit, l_min, l_max, counters)
+            _update_cell(logodds, state, region, stamp, hit_stamp, r, c, l_hit, l_min, l_max, counters)
 
 
 @njit(cache=True)
-def mark_footprint(logodds, state, reachable, stamp, scan, pad, resolution, x0, y0, x1, y1, radius,
+def mark_footprint(logodds, state, region, stamp, scan, pad, resolution, x0, y0, x1, y1, radius,
                    l_min, l_max, counters):
     """Cells whose centre lies within `radius` of the swept segment are free: the robot flew through them."""
     ax, ay, bx, by = x0 / resolution + pad, y0 / resolution + pad, x1 / resolution + pad, y1 / resolution + pad
@@ -141,7 +145,7 @@ def mark_footprint(logodds, state, reachable, stamp, scan, pad, resolution, x0, 
             s = 0.0 if length2 == 0.0 else min(max((qx * ex + qy * ey) / length2, 0.0), 1.0)
             ddx, ddy = qx - s * ex, qy - s * ey
             if ddx * ddx + ddy * ddy <= rad * rad:
-                _update_cell(logodds, state, reachable, stamp, 3 * scan + 2, r, c, l_min - l_max, l_min, l_max,
+                _update_cell(logodds, state, region, stamp, 3 * scan + 2, r, c, l_min - l_max, l_min, l_max,
                              counters)
 
 
@@ -162,3 +166,33 @@ def path_clearance(clearance, resolution, x0, y0, x1, y1, samples):
                  + (1 - fx) * fy * clearance[r + 1, c] + fx * fy * clearance[r + 1, c + 1])
         smallest = min(smallest, value)
     return smallest
+
+
+
+@njit(cache=True)
+def mark_in_sight(blocked, cells_r, cells_c, from_r, from_c, limit, scale, out):
+    """For each cell (cells_r[i], cells_c[i]): when the straight line from the centre of (from_r[i], from_c[i])
+    to its centre crosses no blocked cell and is at most `limit` cells long, mark the voxel holding the cell in
+    `out` (voxel index = cell centre * scale)."""
+    for i in range(cells_r.size):
+        r, c, fr, fc = cells_r[i], cells_c[i], from_r[i], from_c[i]
+        dx, dy = float(c - fc), float(r - fr)
+        length = math.sqrt(dx * dx + dy * dy)
+        if length > limit:
+            continue
+        clear = True
+        if length > 0.0:
+            cx, sx, tx, ddx = _traversal_start(fc + 0.5, dx / length)
+            cy, sy, ty, ddy = _traversal_start(fr + 0.5, dy / length)
+            while cx != c or cy != r:
+                if blocked[cy, cx]:
+                    clear = False
+                    break
+                if tx < ty:
+                    tx, cx = tx + ddx, cx + sx
+                else:
+                    ty, cy = ty + ddy, cy + sy
+                if min(tx, ty) > length + 2.0:
+                    break  # numerically past the target: it was reached through a corner
+        if clear:
+            out[int((r + 0.5) * scale), int((c + 0.5) * scale)] = True

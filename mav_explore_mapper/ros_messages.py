@@ -14,9 +14,8 @@ from mav_explore_msgs.msg import LocalMap, StepResult
 from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import Header
 
-from mav_explore_mapper.mapper import FREE, OCCUPIED, StepOutput
-
-FRAME_ID = "map"
+from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
+from mav_explore_mapper.commands import StepOutput
 
 
 def typed_array(values: np.ndarray, typecode: str) -> array.array:
@@ -37,10 +36,11 @@ def yaw_of(pose: Pose) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
-def local_map_message(output: StepOutput, resolution: float, header: Header) -> LocalMap:
+def local_map_message(output: StepOutput, header: Header) -> LocalMap:
     msg = LocalMap()
     msg.header = header
-    msg.resolution = float(resolution)
+    msg.resolution = float(output.resolution)
+    msg.max_distance = float(output.max_distance)
     msg.height, msg.width = (int(n) for n in output.esdf.shape)
     msg.origin.x, msg.origin.y = (float(v) for v in output.submap_origin)
     msg.esdf = typed_array(output.esdf.astype(np.float32, copy=False).ravel(), "f")
@@ -48,12 +48,12 @@ def local_map_message(output: StepOutput, resolution: float, header: Header) -> 
     return msg
 
 
-def step_result_message(output: StepOutput, episode_id: int, resolution: float, header: Header) -> StepResult:
+def step_result_message(output: StepOutput, episode_id: int, header: Header) -> StepResult:
     msg = StepResult()
     msg.header = header
     msg.episode_id = int(episode_id)
     msg.step_id = int(output.step_id)
-    msg.submap = local_map_message(output, resolution, header)
+    msg.submap = local_map_message(output, header)
     msg.new_voxels = int(output.new_voxels)
     msg.collision = bool(output.collision)
     msg.pose = pose_message(*output.pose)
@@ -78,7 +78,8 @@ def error_result_message(step_id: int, episode_id: int, error: str, pose: tuple[
 
 
 def step_output_from_message(msg: StepResult) -> StepOutput:
-    """The core's view of a StepResult received over ROS; ValueError when its submap is malformed."""
+    """The core's view of a StepResult received over ROS; ValueError naming the field when its submap is
+    malformed (sizes that do not add up, a resolution or truncation that is not a positive number)."""
     submap = msg.submap
     rows, cols = int(submap.height), int(submap.width)
     esdf = np.frombuffer(submap.esdf, dtype=np.float32)
@@ -86,9 +87,14 @@ def step_output_from_message(msg: StepResult) -> StepOutput:
     if rows * cols == 0 or esdf.size != rows * cols or occupancy.size != rows * cols:
         raise ValueError(f"step_result submap is {cols}x{rows} cells but carries {esdf.size} ESDF and "
                          f"{occupancy.size} occupancy values")
+    for field in ("resolution", "max_distance"):
+        value = getattr(submap, field)
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"step_result submap field '{field}' is {value}, not a positive number")
     return StepOutput(
         step_id=int(msg.step_id), esdf=esdf.reshape(rows, cols), occupancy=occupancy.reshape(rows, cols),
-        submap_origin=(submap.origin.x, submap.origin.y), new_voxels=int(msg.new_voxels),
+        submap_origin=(submap.origin.x, submap.origin.y), resolution=float(submap.resolution),
+        max_distance=float(submap.max_distance), new_voxels=int(msg.new_voxels),
         collision=bool(msg.collision), pose=(msg.pose.position.x, msg.pose.position.y, yaw_of(msg.pose)),
         known_voxels=int(msg.known_voxels), coverage=float(msg.coverage))
 
@@ -107,6 +113,18 @@ def occupancy_grid_message(state: np.ndarray, origin: tuple[float, float], resol
     values[state == OCCUPIED] = 100
     grid.data = typed_array(values.ravel(), "b")
     return grid
+
+
+def occupancy_from_grid_message(grid: OccupancyGrid) -> tuple[np.ndarray, tuple[float, float], float]:
+    """(cells UNKNOWN / FREE / OCCUPIED, corner position, resolution) of a nav_msgs/OccupancyGrid; any value
+    from 1 to 100 counts as occupied, -1 (or anything else) as unknown."""
+    data = np.frombuffer(grid.data, dtype=np.int8) if isinstance(grid.data, (bytes, array.array)) \
+        else np.asarray(grid.data, dtype=np.int8)
+    data = data.reshape(grid.info.height, grid.info.width)
+    cells = np.full(data.shape, UNKNOWN, dtype=np.uint8)
+    cells[data == 0] = FREE
+    cells[(data > 0) & (data <= 100)] = OCCUPIED
+    return cells, (grid.info.origin.position.x, grid.info.origin.position.y), float(grid.info.resolution)
 
 
 def pose_stamped_message(pose: tuple[float, float, float], header: Header) -> PoseStamped:

@@ -1,7 +1,9 @@
 """Ground-truth 2D worlds: the thesis' sliced primitives, indoor floors of rooms, and ROS map_server maps.
 
-A world is a boolean grid at the mapper's voxel size, True where the robot cannot be. Every world is closed by a
-one-cell frame, so rays and moves never leave the grid.
+A world is a boolean grid, True where the robot cannot be, at a resolution of its own: generated worlds at the
+resolution they are asked for (the mapper's voxel size), maps at their own pixels (or at the voxel size when they
+are coarser), so that a map's doors are as wide as the map draws them. Every world is closed by a one-cell frame,
+so rays and moves never leave the grid. A world may have at most MAX_WORLD_CELLS cells.
 """
 from __future__ import annotations
 
@@ -10,11 +12,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mav_explore_mapper.ros_maps import load_map_yaml, resample_occupancy
+from mav_explore_mapper.cells import FREE
+from mav_explore_mapper.map_files import load_map_yaml, resample_occupancy
+
+# 1,000 m x 1,000 m at 0.2 m: a world, its distance field and the mapper's grids need about 0.7 GB there.
+MAX_WORLD_CELLS = 25_000_000
 
 
 class WorldSpecError(ValueError):
     """A world spec that names no known kind, has bad options, or points at an unreadable map."""
+
+
+def grid_shape(width: float, height: float, resolution: float) -> tuple[int, int]:
+    """(rows, columns) of a generated world; WorldSpecError naming the option or the cell limit otherwise."""
+    for name, value in (("width", width), ("height", height)):
+        if not (math.isfinite(value) and value > 0):
+            raise WorldSpecError(f"option '{name}' must be a positive number of metres, got {value}")
+    shape = (int(round(height / resolution)), int(round(width / resolution)))
+    if shape[0] < 3 or shape[1] < 3:
+        raise WorldSpecError(f"a {width} m x {height} m world is under 3 x 3 cells of {resolution} m")
+    if shape[0] * shape[1] > MAX_WORLD_CELLS:
+        raise WorldSpecError(f"a {width} m x {height} m world at {resolution} m has {shape[0] * shape[1]:,} cells, "
+                             f"more than the limit of {MAX_WORLD_CELLS:,} (options 'width' and 'height')")
+    return shape
 
 
 @dataclass(frozen=True)
@@ -64,8 +84,8 @@ def primitives_world(seed: int, resolution: float = 0.2, width: float = 100.0, h
     Each kind gets between max_objects/2 and max_objects objects; a shape blocks a cell when the cell centre at
     slice_height lies inside it.
     """
+    shape = grid_shape(width, height, resolution)
     rng = np.random.default_rng(seed)
-    shape = (int(round(height / resolution)), int(round(width / resolution)))
     occupied = np.zeros(shape, dtype=bool)
     xs, ys = _cell_centres(shape, resolution)
 
@@ -107,8 +127,11 @@ def primitives_world(seed: int, resolution: float = 0.2, width: float = 100.0, h
 def rooms_world(seed: int, resolution: float = 0.2, width: float = 40.0, height: float = 25.0,
                 min_room: float = 3.0, door_width: float = 1.2, corridor_width: float = 2.0) -> World:
     """An indoor floor: a corridor through the middle, rooms partitioned off on both sides, doors in every wall."""
+    shape = grid_shape(width, height, resolution)
+    for name, value in (("min_room", min_room), ("door_width", door_width), ("corridor_width", corridor_width)):
+        if not (math.isfinite(value) and value > 0):
+            raise WorldSpecError(f"option '{name}' must be a positive number of metres, got {value}")
     rng = np.random.default_rng(seed)
-    shape = (int(round(height / resolution)), int(round(width / resolution)))
     occupied = np.zeros(shape, dtype=bool)
     door = max(1, int(round(door_width / resolution)))
     min_cells = int(round(min_room / resolution))
@@ -162,10 +185,17 @@ def rooms_world(seed: int, resolution: float = 0.2, width: float = 40.0, height:
 
 
 def map_world(path: str, resolution: float = 0.2) -> World:
-    """A ROS map_server map; unknown pixels (the inside of walls and shelves in SLAM maps) block like walls."""
+    """A ROS map_server map at its own pixels (resampled to `resolution` only when it is coarser); unknown pixels
+    (the inside of walls and shelves in SLAM maps) block like walls."""
     loaded = load_map_yaml(path)
-    occupied = resample_occupancy(loaded, resolution)
-    return World(close_with_frame(occupied), resolution, loaded.origin, f"map:{path}")
+    if loaded.cells.size > MAX_WORLD_CELLS:
+        raise WorldSpecError(f"map '{path}' has {loaded.cells.size:,} pixels, more than the limit of "
+                             f"{MAX_WORLD_CELLS:,}")
+    if loaded.resolution <= resolution:
+        occupied, cell_size = loaded.cells != FREE, loaded.resolution
+    else:
+        occupied, cell_size = resample_occupancy(loaded, resolution), resolution
+    return World(close_with_frame(occupied), cell_size, loaded.origin, f"map:{path}")
 
 
 def _parse_options(kind: str, text: str) -> dict[str, float]:
@@ -192,8 +222,14 @@ def make_world(spec: str, resolution: float = 0.2) -> World:
     if kind not in builders:
         raise WorldSpecError(f"unknown world kind '{kind}' in spec '{spec}' (known: primitives, rooms, map)")
     options = _parse_options(kind, rest)
-    seed = int(options.pop("seed", 0))
+    seed = options.pop("seed", 0)
+    if not (float(seed).is_integer() and 0 <= seed < 2**63):
+        raise WorldSpecError(f"world spec '{spec}': option 'seed' must be a whole number >= 0, got {seed}")
+    seed = int(seed)
     integer_options = {"max_objects"}
+    for name in integer_options & set(options):
+        if not (options[name].is_integer() and 0 <= options[name] <= 100_000):
+            raise WorldSpecError(f"world spec '{spec}': option '{name}' must be a whole number in [0, 100000]")
     kwargs = {k: int(v) if k in integer_options else v for k, v in options.items()}
     try:
         return builders[kind](seed, resolution=resolution, **kwargs)

@@ -18,7 +18,8 @@ from torch import nn
 from tqdm import tqdm
 
 from mav_explore_mapper.config import MapperConfig
-from mav_explore_mapper.mapper import UNKNOWN, Mapper
+from mav_explore_mapper.cells import UNKNOWN
+from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import make_world
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, colour_map, normalise_esdf
 
@@ -78,7 +79,7 @@ def sample_pairs(count: int, seed: int, steps_per_sample: int, noisy: MapperConf
     size = noisy.submap_size
     inputs = np.zeros((count, 2, size, size), dtype=np.float32)
     targets = np.zeros((count, 2, size, size), dtype=np.float32)
-    noisy_mapper, clean_mapper = Mapper(noisy), Mapper(clean)
+    noisy_mapper, clean_mapper = SimulatedMapper(noisy), SimulatedMapper(clean)
     for i in tqdm(range(count), desc=desc, unit="submap"):
         if i % 100 == 0:
             kind = ("primitives", "rooms")[(i // 100) % 2]

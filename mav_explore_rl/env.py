@@ -14,6 +14,7 @@ The defaults make no ending a shortcut: idling out costs 0.1 * (1 + ... + 30) = 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from mav_explore_mapper.config import MapperConfig
-from mav_explore_mapper.mapper import ACTION_NAMES, StepOutput
+from mav_explore_mapper.commands import ACTION_NAMES, StepOutput
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, DenoiseFn, FrameStack, observation_frame
 
 GENERATED_KINDS = ("primitives", "rooms")
@@ -38,6 +39,25 @@ class EnvConfig:
     world_change_steps: int = 10_000  # generated worlds change after this many steps (0: never)
     frames: int = 4
     wall_threshold: float = DEFAULT_WALL_THRESHOLD
+
+    def __post_init__(self) -> None:
+        """Refuse values no episode can be run with, naming the field."""
+        whole = {"max_idle_steps": 1, "max_consecutive_collisions": 0, "max_episode_steps": 1,
+                 "world_change_steps": 0, "frames": 1}
+        for name, low in whole.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"EnvConfig.{name} must be a whole number >= {low}, got {value!r}")
+        for name in ("reward_scale", "collision_reward", "idle_penalty", "wall_threshold"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"EnvConfig.{name} must be a finite number, got {value!r}")
+        if self.reward_scale <= 0:
+            raise ValueError(f"EnvConfig.reward_scale must be > 0, got {self.reward_scale}")
+        if self.idle_penalty < 0:
+            raise ValueError(f"EnvConfig.idle_penalty must be >= 0, got {self.idle_penalty}")
+        if not 0 < self.wall_threshold <= 255:
+            raise ValueError(f"EnvConfig.wall_threshold must be in (0, 255], got {self.wall_threshold}")
 
 
 def step_reward(config: EnvConfig, new_voxels: int, collision: bool, idle_steps: int) -> float:
@@ -148,11 +168,12 @@ class MavExploreEnv(gym.Env):
         return self._stack.push(self._frame(output)), reward, terminated, truncated, self._info(output)
 
     def _frame(self, output: StepOutput) -> np.ndarray:
-        return observation_frame(output.esdf, output.occupancy, self.transport.config.esdf_max_distance,
-                                 self.config.wall_threshold, self.denoiser)
+        return observation_frame(output.esdf, output.occupancy, output.max_distance, self.config.wall_threshold,
+                                 self.denoiser)
 
     def _info(self, output: StepOutput) -> dict:
         return {"new_voxels": output.new_voxels, "collision": output.collision, "coverage": output.coverage,
+                "coverage_connected": output.coverage_connected,
                 "pose": np.array(output.pose), "known_voxels": output.known_voxels,
                 "episode_step": self.rules.steps, "idle_steps": self.rules.idle_steps,
                 "last_action": self._last_action, "world": self._episode_world}

@@ -15,7 +15,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from mav_explore_mapper.client import MapperUnavailable
-from mav_explore_mapper.ros_node import StartupError, declare, spin_node, stop_requested
+from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
 
 POLICIES = ("random",)
 

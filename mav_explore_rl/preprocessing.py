@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from mav_explore_mapper.mapper import UNKNOWN
+from mav_explore_mapper.cells import UNKNOWN
 
 DenoiseFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (masked normalised ESDF, mask) -> smoothed ESDF
 DEFAULT_WALL_THRESHOLD = 230

@@ -1,22 +1,38 @@
 """How the environment reaches the mapper: in-process (fast training) or over ROS (a running mapper_node).
 
 Both run the same mapper core and answer with the core's StepOutput, so the environment has one code path and a
-policy trained in-process meets the same observations over ROS.
+policy trained in-process meets the same observations over ROS. A submap describes itself (resolution, size,
+truncation); the environment's observation space is built for one such description (`config`), and an answer
+that does not fit it is refused naming the field and both values.
 """
 from __future__ import annotations
 
+import math
 import os
 
+from mav_explore_mapper.commands import CommandError, StepOutput
 from mav_explore_mapper.config import MapperConfig
-from mav_explore_mapper.mapper import CommandError, Mapper, StepOutput
+from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, make_world
+
+
+def check_submap(output: StepOutput, expected: MapperConfig, where: str) -> StepOutput:
+    """`output` if its submap is what `expected` describes; ValueError naming the field and both values."""
+    rows, cols = output.esdf.shape
+    for field, got, wanted in (("width", cols, expected.submap_size), ("height", rows, expected.submap_size),
+                               ("resolution", output.resolution, expected.resolution),
+                               ("max_distance", output.max_distance, expected.esdf_max_distance)):
+        if not math.isclose(got, wanted, rel_tol=1e-6):
+            raise ValueError(f"answer on {where}: submap {field} is {got:g}, the environment was built for "
+                             f"{wanted:g} (pass mapper_config matching the mapper_node's parameters)")
+    return output
 
 
 class LocalTransport:
     """The mapper core in this process; worlds are built once per spec and kept."""
 
     def __init__(self, mapper_config: MapperConfig | None = None):
-        self.mapper = Mapper(mapper_config)
+        self.mapper = SimulatedMapper(mapper_config)
         self.config = self.mapper.config
         self._worlds: dict[str, World] = {}
 
@@ -40,12 +56,14 @@ class RosTransport:
     """
 
     def __init__(self, namespace: str = "", timeout: float = 10.0, mapper_config: MapperConfig | None = None):
+        """`mapper_config`: the submaps the environment expects (resolution, size, truncation); the node's own
+        parameters must match, or every answer is refused."""
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
         from mav_explore_mapper.client import MapperClient
-        self.config = mapper_config or MapperConfig()  # must match the node's parameters
+        self.config = mapper_config or MapperConfig()
         self._context = rclpy.Context()
         rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
         self._node = rclpy.create_node(f"mav_explore_env_{os.getpid()}_{id(self):x}", context=self._context)
@@ -72,11 +90,7 @@ class RosTransport:
             output = convert(message)
         except ValueError as exc:
             raise ValueError(f"malformed answer on {where}: {exc}") from exc
-        size = self.config.submap_size
-        if output.esdf.shape != (size, size):
-            raise ValueError(f"malformed answer on {where}: submap is {output.esdf.shape[1]}x{output.esdf.shape[0]}"
-                             f" cells, the environment expects {size}x{size}")
-        return output
+        return check_submap(output, self.config, where)
 
     def close(self) -> None:
         if self._context is None:

@@ -3,7 +3,7 @@
 Each type T arrives on `roundtrip/T` and goes back unchanged on `roundtrip/T/echo`; the `roundtrip/reset` service
 answers with the request folded into the response (message = "seed:world", initial.step_id = seed).
 """
-from mav_explore_mapper.ros_node import spin_node
+from mav_explore_ros.runtime import spin_node
 from mav_explore_msgs import msg as types
 from mav_explore_msgs.srv import ResetEpisode
 from rclpy.node import Node

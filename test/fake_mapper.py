@@ -1,5 +1,5 @@
 """Test peer: a mapper impostor that answers every reset and action with a malformed (10x10) submap."""
-from mav_explore_mapper.ros_node import spin_node
+from mav_explore_ros.runtime import spin_node
 from mav_explore_msgs.msg import ActionCommand, StepResult
 from mav_explore_msgs.srv import ResetEpisode
 from rclpy.node import Node

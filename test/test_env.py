@@ -16,7 +16,7 @@ from conftest import MAPS, wait_until
 
 import mav_explore_rl  # noqa: F401  (registers MavExplore-v0)
 from mav_explore_mapper.client import MapperUnavailable
-from mav_explore_mapper.mapper import FREE, OCCUPIED, UNKNOWN
+from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 from mav_explore_rl.env import EnvConfig, MavExploreEnv, step_reward
 from mav_explore_rl.preprocessing import FrameStack, colour_map, normalise_esdf, observation_frame, wall_level
 

@@ -9,7 +9,7 @@ import pytest
 from conftest import MAPS, ros2_run_path, wait_until
 
 from mav_explore_mapper.client import MapperClient
-from mav_explore_mapper.mapper import Mapper
+from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.ros_messages import step_output_from_message
 from mav_explore_mapper.worlds import make_world
 
@@ -28,7 +28,7 @@ def mapper(start_node, ros):
 def test_lockstep_steps_equal_the_core_for_the_same_seed(mapper):
     response = mapper.reset(seed=11, world=f"map:{HOUSE}")
     assert response.success, response.message
-    core = Mapper()
+    core = SimulatedMapper()
     expected = [core.reset(11, make_world(f"map:{HOUSE}"))]
     got = [step_output_from_message(response.initial)]
     for action in np.random.default_rng(11).integers(0, 4, size=40):
@@ -49,7 +49,7 @@ def test_standard_topics_for_other_stacks(mapper, ros):
     from nav_msgs.msg import OccupancyGrid
     from std_msgs.msg import Bool, UInt32
 
-    from mav_explore_mapper.mapper_node import LOCKSTEP_QOS, MAP_QOS
+    from mav_explore_mapper.interface import LOCKSTEP_QOS, MAP_QOS
     seen: dict[str, list] = {name: [] for name in ("esdf_submap", "new_voxels", "collision", "pose")}
     kinds = {"esdf_submap": LocalMap, "new_voxels": UInt32, "collision": Bool, "pose": PoseStamped}
     subs = [ros.create_subscription(kinds[n], n, seen[n].append, LOCKSTEP_QOS) for n in seen]
@@ -167,7 +167,7 @@ def test_live_mode_maps_another_stacks_scans_and_turns_actions_into_goals(start_
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import LaserScan
 
-    from mav_explore_mapper.mapper_node import LOCKSTEP_QOS
+    from mav_explore_mapper.interface import LOCKSTEP_QOS
     start_node("mapper_node", ["-p", "mode:=live", "-p", "live_width:=30.0", "-p", "live_height:=30.0",
                                "-p", "live_origin_x:=-15.0", "-p", "live_origin_y:=-15.0"])
     results, goals = [], []

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from conftest import MAPS
 
-from mav_explore_mapper.mapper import Mapper
-from mav_explore_mapper.ros_maps import FREE, OCCUPIED, UNKNOWN, load_map_yaml
+from mav_explore_mapper.simulation import SimulatedMapper
+from mav_explore_mapper.map_files import FREE, OCCUPIED, UNKNOWN, load_map_yaml
 from mav_explore_mapper.worlds import WorldSpecError, make_world
 
 MAP_FILES = sorted(MAPS.glob("*/*.yaml"))
@@ -71,9 +71,9 @@ def test_every_shared_map_loads_with_free_space_where_the_map_says_free(path):
         assert inner[(blocks == OCCUPIED).any(axis=2)].all(), "a voxel holding a wall pixel is free"
     else:
         assert (~inner).sum() > 0.5 * (loaded.cells == FREE).sum() / factor ** 2
-    mapper = Mapper()
+    mapper = SimulatedMapper()
     out = mapper.reset(0, world)
-    assert out.new_voxels > 0 and mapper.prepared.reachable_count > 100
+    assert out.new_voxels > 0 and mapper.truth.observable_count > 100
 
 
 def write_map(tmp_path, image: np.ndarray, **meta) -> str:

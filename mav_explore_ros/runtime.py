@@ -24,9 +24,13 @@ class StartupError(RuntimeError):
 
 
 def declare(node: Node, name: str, default: Any, description: str, low: float | None = None,
-            high: float | None = None) -> Any:
-    """Declare a parameter with its description and range; raise StartupError naming it when refused."""
-    descriptor = ParameterDescriptor(description=description)
+            high: float | None = None, dynamic: bool = False) -> Any:
+    """Declare a parameter with its description and range; raise StartupError naming it when refused.
+
+    Unless `dynamic` (the node applies a change when it is made), the parameter is read-only: ROS refuses a
+    change with a message naming it, instead of the node accepting the value and ignoring it.
+    """
+    descriptor = ParameterDescriptor(description=description, read_only=not dynamic)
     if low is not None and high is not None:
         if isinstance(default, int) and not isinstance(default, bool):
             descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
@@ -91,11 +95,12 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception:
+    except Exception as exc:
         # A signal during construction shuts the context down under the node's feet: then it is an exit, not a
-        # failure.
+        # failure, but what was raised is still said.
         if rclpy.ok():
             raise
+        print(f"after shutdown: {type(exc).__name__}: {exc}", file=sys.stderr)
     finally:
         if node is not None:
             node.destroy_node()

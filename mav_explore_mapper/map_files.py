@@ -1,4 +1,5 @@
-"""Reading ROS map_server maps (YAML + PGM/PNG) the way map_server does, and resampling them to the voxel size."""
+"""Reading ROS map_server map files (YAML + PGM/PNG) the way map_server does, and resampling a map that is coarser
+than the voxel size."""
 from __future__ import annotations
 
 import math
@@ -9,8 +10,7 @@ import cv2
 import numpy as np
 import yaml
 
-# Cell values of a loaded map, before it becomes a world.
-FREE, OCCUPIED, UNKNOWN = 0, 1, 2
+from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,8 @@ def load_map_yaml(path: str) -> LoadedMap:
 
 
 def resample_occupancy(loaded: LoadedMap, resolution: float) -> np.ndarray:
-    """Blocked cells at `resolution`: True where the map is occupied or unknown.
+    """Blocked cells at `resolution`: True where the map is occupied or unknown (used for maps coarser than the
+    voxels, and to measure what a conservative resampling loses).
 
     Voxel i covers the pixels from floor(i * k) on (k = voxel size / pixel size), so every pixel falls in exactly
     one voxel: a voxel is free only when none of its pixels blocks, a one-pixel wall stays a wall, and a door
