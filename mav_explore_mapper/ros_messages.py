@@ -59,6 +59,7 @@ def step_result_message(output: StepOutput, episode_id: int, header: Header) -> 
     msg.pose = pose_message(*output.pose)
     msg.known_voxels = int(output.known_voxels)
     msg.coverage = float(output.coverage)
+    msg.coverage_connected = float(output.coverage_connected)
     return msg
 
 
@@ -72,7 +73,7 @@ def error_result_message(step_id: int, episode_id: int, error: str, pose: tuple[
     msg.step_id = int(step_id)
     msg.error = error
     msg.known_voxels = int(known_voxels)
-    msg.coverage = float("nan")
+    msg.coverage = msg.coverage_connected = float("nan")
     msg.pose = pose_message(*pose)
     return msg
 
@@ -96,7 +97,8 @@ def step_output_from_message(msg: StepResult) -> StepOutput:
         submap_origin=(submap.origin.x, submap.origin.y), resolution=float(submap.resolution),
         max_distance=float(submap.max_distance), new_voxels=int(msg.new_voxels),
         collision=bool(msg.collision), pose=(msg.pose.position.x, msg.pose.position.y, yaw_of(msg.pose)),
-        known_voxels=int(msg.known_voxels), coverage=float(msg.coverage))
+        known_voxels=int(msg.known_voxels), coverage=float(msg.coverage),
+        coverage_connected=float(msg.coverage_connected))
 
 
 def occupancy_grid_message(state: np.ndarray, origin: tuple[float, float], resolution: float,

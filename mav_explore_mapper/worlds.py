@@ -217,7 +217,12 @@ def make_world(spec: str, resolution: float = 0.2) -> World:
     if kind == "map":
         if not rest:
             raise WorldSpecError("world spec 'map:' needs a path to a map_server YAML file")
-        return map_world(rest, resolution)
+        try:
+            return map_world(rest, resolution)
+        except WorldSpecError:
+            raise
+        except ValueError as exc:
+            raise WorldSpecError(str(exc)) from exc
     builders = {"primitives": primitives_world, "rooms": rooms_world}
     if kind not in builders:
         raise WorldSpecError(f"unknown world kind '{kind}' in spec '{spec}' (known: primitives, rooms, map)")

@@ -92,10 +92,10 @@ def resolve_denoiser(denoiser: DenoiseFn | str | None) -> DenoiseFn | None:
     if denoiser is None or denoiser == "none":
         return None
     if denoiser == "default":
-        from mav_explore_rl.autoencoder import default_denoiser
+        from mav_explore_rl.denoiser import default_denoiser
         return default_denoiser()
     if isinstance(denoiser, str):
-        from mav_explore_rl.autoencoder import Denoiser
+        from mav_explore_rl.denoiser import Denoiser
         return Denoiser(denoiser)
     return denoiser
 
@@ -179,7 +179,11 @@ class MavExploreEnv(gym.Env):
                 "last_action": self._last_action, "world": self._episode_world}
 
     def render(self):
-        if self.render_mode != "rgb_array" or self._last_output is None:
+        if self.render_mode is None:
+            gym.logger.warn("render() without a render mode draws nothing: make the environment with "
+                            "render_mode='rgb_array'")
+            return None
+        if self._last_output is None:
             return None
         frame = self._stack.observation()[-2:]
         image = np.full(frame.shape[1:] + (3,), 128, dtype=np.uint8)  # unknown: grey

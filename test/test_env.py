@@ -17,6 +17,7 @@ from conftest import MAPS, wait_until
 import mav_explore_rl  # noqa: F401  (registers MavExplore-v0)
 from mav_explore_mapper.client import MapperUnavailable
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
+from mav_explore_mapper.config import MapperConfig
 from mav_explore_rl.env import EnvConfig, MavExploreEnv, step_reward
 from mav_explore_rl.preprocessing import FrameStack, colour_map, normalise_esdf, observation_frame, wall_level
 
@@ -158,8 +159,9 @@ def test_registered_checked_and_vectorised():
         check_env(env.unwrapped)
     obs, info = env.reset(seed=0)
     assert obs.shape == (8, 128, 128) and obs.dtype == np.uint8 and set(np.unique(obs)) <= {0, 255}
-    assert {"new_voxels", "collision", "coverage", "pose"} <= set(info)
-    assert env.render() is None
+    assert {"new_voxels", "collision", "coverage", "coverage_connected", "pose"} <= set(info)
+    with pytest.warns(UserWarning, match="render_mode='rgb_array'"):
+        assert env.render() is None
     vec = gym.make_vec("MavExplore-v0", num_envs=2, vectorization_mode="sync", world="rooms")
     obs, _ = vec.reset(seed=5)
     obs, rewards, terminated, truncated, infos = vec.step(np.array([UP, DOWN]))
@@ -194,6 +196,56 @@ def test_both_transports_give_the_same_episode(mapper_node):
             check_env(ros)
     finally:
         ros.close()
+
+
+def test_render_draws_the_newest_frame_with_up_as_plus_y():
+    env = MavExploreEnv(world="rooms:seed=1", render_mode="rgb_array")
+    env.reset(seed=2)
+    for action in (UP, UP, RIGHT):
+        obs, *_ = env.step(action)
+    image = env.render()
+    assert image.shape == (128, 128, 3) and image.dtype == np.uint8
+    known, walls = obs[-2], obs[-1]
+    expected = np.full(known.shape, 128, dtype=np.uint8)  # unknown: grey
+    expected[known > 0] = 255
+    expected[walls > 0] = 0
+    assert (image == expected[::-1, :, None]).all(), "not the newest frame, flipped so that up is +y"
+    assert {0, 128, 255} <= set(np.unique(image))
+
+
+def test_a_non_default_truncation_over_ros_equals_the_local_transport_and_a_mismatch_is_refused(start_node):
+    """The submap says its truncation: an environment built for it gets over ROS what the local transport gives;
+    one built for the default truncation refuses the mapper, naming the field and both values."""
+    start_node("mapper_node", ["-p", "esdf_max_distance:=1.5", "-p", "world:=rooms:seed=2"])
+    config = MapperConfig(esdf_max_distance=1.5)
+
+    def cubed(masked, mask):  # a denoiser that is no threshold: it sees how the ESDF was normalised
+        return masked ** 3
+
+    world = "rooms:seed=2"
+    local = MavExploreEnv(world=world, mapper_config=config, denoiser=cubed)
+    over_ros = MavExploreEnv(transport="ros", world=world, mapper_config=config, denoiser=cubed)
+    mismatched = MavExploreEnv(transport="ros", world=world, denoiser=cubed)
+    try:
+        obs_l, _ = local.reset(seed=4)
+        obs_r, _ = over_ros.reset(seed=4)
+        assert (obs_l == obs_r).all()
+        for action in np.random.default_rng(4).integers(0, 4, size=30):
+            assert (local.step(int(action))[0] == over_ros.step(int(action))[0]).all()
+        with pytest.raises(ValueError, match="submap max_distance is 1.5, the environment was built for 2"):
+            mismatched.reset(seed=4)
+    finally:
+        over_ros.close()
+        mismatched.close()
+
+
+def test_impossible_environment_settings_are_refused_by_name():
+    for field, value in (("frames", 0), ("max_episode_steps", 0), ("reward_scale", 0.0), ("idle_penalty", -1.0),
+                         ("wall_threshold", 300), ("max_idle_steps", 2.5), ("collision_reward", float("nan"))):
+        with pytest.raises(ValueError, match=f"EnvConfig.{field}"):
+            EnvConfig(**{field: value})
+        with pytest.raises(ValueError, match=f"EnvConfig.{field}"):
+            MavExploreEnv(world="rooms:seed=1", **{field: value})
 
 
 def test_a_mapper_killed_mid_episode_is_a_clear_error_and_reset_works_once_it_is_back(start_node, ros, tmp_path):

@@ -94,7 +94,9 @@ def test_bad_commands_get_an_error_and_change_nothing(mapper, action, magnitude,
 
 
 @pytest.mark.parametrize("world, why", [("caves:seed=1", "unknown world kind"),
-                                        ("map:/nonexistent/nothing.yaml", "cannot read")])
+                                        ("map:/nonexistent/nothing.yaml", "cannot read"),
+                                        ("primitives:width=1e9", "more than the limit of 25,000,000"),
+                                        ("rooms:width=-5", "option 'width' must be a positive")])
 def test_a_reset_to_a_bad_world_is_refused_and_the_old_world_kept(mapper, world, why):
     first = mapper.reset(seed=4)
     response = mapper.reset(seed=4, world=world)
@@ -122,31 +124,72 @@ def test_two_namespaced_mappers_run_side_by_side(start_node, ros):
 
 
 @pytest.mark.parametrize("override, name", [("resolution:=5.0", "resolution"), ("rays:=0", "rays"),
-                                            ("mode:=flying", "mode"), ("world:=caves:seed=1", "world")])
+                                            ("mode:=flying", "mode"), ("world:=caves:seed=1", "world"),
+                                            ("world:=primitives:width=1e9", "world")])
 def test_invalid_parameters_are_refused_at_start_up(override, name):
     result = subprocess.run([ros2_run_path("mapper_node"), "--ros-args", "-p", override], capture_output=True,
                             text=True, timeout=60)
     assert result.returncode == 2, result.stderr
-    assert f"'{name}'" in result.stderr
+    assert f"'{name}'" in result.stderr and "Traceback" not in result.stderr
+
+
+def parameter_setter(ros, node: str):
+    """set(name, value) -> SetParametersResult of one change, through the node's set_parameters service."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    client = ros.create_client(SetParameters, f"{node}/set_parameters")
+    wait_until(client.service_is_ready, 20, f"{node}/set_parameters", spin_node=ros)
+
+    def set_parameter(name: str, value):
+        future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        wait_until(future.done, 10, "set_parameters", spin_node=ros)
+        return future.result().results[0]
+    return set_parameter
 
 
 def test_invalid_parameter_changes_are_refused_with_the_range(mapper, ros):
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
-    client = ros.create_client(SetParameters, "mapper_node/set_parameters")
-    wait_until(client.service_is_ready, 20, "mapper_node/set_parameters", spin_node=ros)
+    set_parameter = parameter_setter(ros, "mapper_node")
+    refused = set_parameter("esdf_max_distance", 50.0)
+    assert not refused.successful and "esdf_max_distance" in refused.reason and "10.0" in refused.reason
+    assert set_parameter("esdf_max_distance", 1.5).successful
+    response = mapper.reset(seed=1)
+    assert response.success and response.initial.submap.max_distance == pytest.approx(1.5)
+    result = mapper.step(0)
+    esdf = np.frombuffer(result.submap.esdf, dtype=np.float32)
+    assert result.error == "" and result.submap.max_distance == pytest.approx(1.5)
+    assert esdf.max() == pytest.approx(1.5) and esdf.min() >= -1.5
 
-    def set_double(name: str, value: float):
-        request = SetParameters.Request(parameters=[Parameter(
-            name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
-        future = client.call_async(request)
-        wait_until(future.done, 10, "set_parameters", spin_node=ros)
-        return future.result().results[0]
 
-    refused = set_double("esdf_max_distance", 50.0)
-    assert not refused.successful and "esdf_max_distance" in refused.reason
-    assert set_double("esdf_max_distance", 1.5).successful
-    assert mapper.reset(seed=1).success and mapper.step(0).error == ""
+def test_every_parameter_is_applied_when_changed_or_refused_as_read_only(mapper, ros):
+    set_parameter = parameter_setter(ros, "mapper_node")
+    for name, value in (("mode", "live"), ("live_width", 20.0), ("live_origin_x", 1.0)):
+        result = set_parameter(name, value)
+        assert not result.successful and name in result.reason, (name, result.reason)
+    # seed: the next reset that asks for none takes it, and the ones after count up.
+    assert set_parameter("seed", 77).successful
+    assert "seed 77" in mapper.reset(seed=-1).message and "seed 78" in mapper.reset(seed=-1).message
+    # world: checked when set (a bad one is refused, naming why), used from the next reset on.
+    refused = set_parameter("world", "rooms:width=-5")
+    assert not refused.successful and "width" in refused.reason
+    assert set_parameter("world", "rooms:seed=5").successful
+    response = mapper.reset(seed=3)
+    assert response.success and "rooms:seed=5" in response.message
+    expected = SimulatedMapper().reset(3, make_world("rooms:seed=5"))
+    assert step_output_from_message(response.initial).occupancy.tobytes() == expected.occupancy.tobytes()
+    assert mapper.step(0).error == ""
+
+
+def test_a_changed_map_period_takes_effect_at_once(start_node, ros):
+    from nav_msgs.msg import OccupancyGrid
+
+    from mav_explore_mapper.interface import MAP_QOS
+    start_node("mapper_node", ["-p", "world:=rooms:seed=1", "-p", "map_period:=60.0"])
+    maps = []
+    subscription = ros.create_subscription(OccupancyGrid, "map", maps.append, MAP_QOS)
+    wait_until(subscription.get_publisher_count, 20, "the map publisher", spin_node=ros)
+    assert parameter_setter(ros, "mapper_node")("map_period", 0.05).successful
+    wait_until(lambda: maps, 10, "a map within 10 s of map_period 0.05 (it was 60 s)", spin_node=ros)
+    ros.destroy_subscription(subscription)
 
 
 def scan_message(ranges, angle_min=-math.pi, increment=None):

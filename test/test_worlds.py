@@ -8,9 +8,12 @@ import numpy as np
 import pytest
 from conftest import MAPS
 
+from mav_explore_mapper import raycast
+from mav_explore_mapper.commands import DOWN, LEFT, RIGHT, UP
+from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.map_files import FREE, OCCUPIED, UNKNOWN, load_map_yaml, resample_occupancy
 from mav_explore_mapper.simulation import SimulatedMapper
-from mav_explore_mapper.map_files import FREE, OCCUPIED, UNKNOWN, load_map_yaml
-from mav_explore_mapper.worlds import WorldSpecError, make_world
+from mav_explore_mapper.worlds import World, WorldSpecError, close_with_frame, make_world
 
 MAP_FILES = sorted(MAPS.glob("*/*.yaml"))
 
@@ -47,33 +50,73 @@ def test_rooms_are_connected_floors_with_walls_and_doors():
         assert rooms - 1 >= 6
 
 
-def voxel_blocks(cells: np.ndarray, factor: int) -> np.ndarray:
-    rows, cols = cells.shape[0] // factor, cells.shape[1] // factor
-    return cells[:rows * factor, :cols * factor].reshape(rows, factor, cols, factor).transpose(0, 2, 1, 3).reshape(
-        rows, cols, factor * factor)
+def passable_for(free: np.ndarray, resolution: float, width_m: float) -> np.ndarray:
+    """Free pixels whose disc of radius width_m / 2 is all free (an erosion: independent of the mapper's
+    distance field): the centres of a robot that passes anything at least width_m wide."""
+    radius = int(np.ceil(width_m / 2 / resolution))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    return cv2.erode(free.astype(np.uint8), disc, borderValue=0).astype(bool)
 
 
 @pytest.mark.parametrize("path", MAP_FILES, ids=lambda p: f"{p.parent.name}/{p.stem}")
-def test_every_shared_map_loads_with_free_space_where_the_map_says_free(path):
+def test_every_shared_map_is_the_world_at_its_own_pixels_and_its_passages_can_be_passed(path):
     loaded = load_map_yaml(str(path))
     world = make_world(f"map:{path}")
-    assert world.origin == loaded.origin
-    assert world.size_m[0] == pytest.approx(loaded.cells.shape[1] * loaded.resolution, abs=0.2)
-    factor = 0.2 / loaded.resolution
+    assert world.origin == loaded.origin and world.resolution == loaded.resolution
     inner = world.occupied[1:-1, 1:-1]
-    if float(factor).is_integer():
-        blocks = voxel_blocks(loaded.cells, int(factor))[1:-1, 1:-1]
-        rows, cols = min(blocks.shape[0], inner.shape[0]), min(blocks.shape[1], inner.shape[1])
-        blocks, inner = blocks[:rows, :cols], inner[:rows, :cols]
-        all_free = (blocks == FREE).all(axis=2)
-        assert all_free.any()
-        assert not inner[all_free].any(), "a voxel made only of free pixels is blocked"
-        assert inner[(blocks == OCCUPIED).any(axis=2)].all(), "a voxel holding a wall pixel is free"
-    else:
-        assert (~inner).sum() > 0.5 * (loaded.cells == FREE).sum() / factor ** 2
+    assert (inner == (loaded.cells != FREE)[1:-1, 1:-1]).all(), "the world is not the map's pixels"
     mapper = SimulatedMapper()
     out = mapper.reset(0, world)
     assert out.new_voxels > 0 and mapper.truth.observable_count > 100
+    # Every passage at least 2 x (radius + margin) + 0.1 m wide in the map's pixels is navigable: the largest
+    # region of such places lies inside the robot's navigable region.
+    config = mapper.config
+    wide = passable_for(~world.occupied, world.resolution, 2 * (config.robot_radius + config.collision_margin) + 0.1)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(wide.astype(np.uint8), connectivity=4)
+    largest = labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    navigable = np.zeros(world.shape, dtype=bool)
+    navigable[tuple(mapper.truth.spawn_cells.T)] = True
+    assert navigable[largest].all(), f"{(~navigable[largest]).sum()} places of wide passages are not navigable"
+
+
+def test_a_door_as_wide_as_the_robot_needs_can_be_flown_through_off_the_voxel_grid(tmp_path):
+    """0.05 m pixels, a 0.8 m door (2 x 0.35 m + 0.1 m) whose edges fall inside voxels: the robot flies through."""
+    image = np.full((160, 200), 254, dtype=np.uint8)  # 10 m x 8 m
+    image[:, 101:103] = 0  # a 10 cm wall at x = 5.05..5.15 m (origin x = 1.0)
+    image[160 - 1 - np.arange(67, 83), 101:103] = 254  # the door: rows 67..82 -> y = 3.35..4.15 m above -2.0
+    world = make_world(f"map:{write_map(tmp_path, image)}")
+    mapper = SimulatedMapper(MapperConfig(dropout_prob=0.0, spurious_prob=0.0))
+    door_centre_y = -2.0 + 0.05 * 75.0  # the door's centre line: pixel edge between rows 74 and 75
+    mapper.reset(0, world, spawn=(1.0 + 3.0, door_centre_y))
+    outputs = [mapper.step(RIGHT) for _ in range(8)]
+    assert not any(o.collision for o in outputs), [o.collision for o in outputs]
+    assert outputs[-1].pose[0] == pytest.approx(1.0 + 3.0 + 4.0)
+
+
+def test_coverage_counts_what_the_robot_can_observe_not_a_room_behind_a_too_narrow_gap():
+    """A front room and a back room joined only by a 0.4 m wide L-shaped passage (too narrow for the robot, and no
+    line of sight through it): the back room is free and connected, but not observable."""
+    occupied = np.zeros((60, 100), dtype=bool)  # 20 m x 12 m at 0.2 m
+    occupied[:, 50:53] = True  # a wall at x = 10.0..10.6 m
+    occupied[20:22, 45:58] = False  # the passage: 0.4 m high, along x from 9.0 to 11.6 m ...
+    occupied[20:22, 45:50] = True
+    occupied[20:40, 48:50] = False  # ... down a 0.4 m wide vertical leg in front of the wall
+    occupied[20:40, 47] = True
+    occupied[40, 48:50] = True
+    occupied[20:22, 50:58] = False
+    world = World(close_with_frame(occupied), 0.2, (0.0, 0.0), "two rooms")
+    mapper = SimulatedMapper(MapperConfig(dropout_prob=0.0, spurious_prob=0.0))
+    mapper.set_world(world)
+    region = mapper.truth.region
+    back = np.zeros(world.shape, dtype=bool)
+    back[1:-1, 58:-1] = True
+    assert (region[back] & raycast.CONNECTED).all(), "the back room is connected free space"
+    assert not (region[back] & raycast.OBSERVABLE).any(), "the back room counts as observable"
+    assert mapper.truth.observable_count < mapper.truth.connected_count - back.sum() + 1
+    mapper.reset(0, spawn=(5.1, 6.1))
+    for action in [UP] * 8 + [DOWN] * 20 + [UP] * 12 + [LEFT] * 8 + [RIGHT] * 14:
+        out = mapper.step(action)
+    assert out.coverage > 0.9 and out.coverage_connected < 0.6, (out.coverage, out.coverage_connected)
 
 
 def write_map(tmp_path, image: np.ndarray, **meta) -> str:
@@ -95,21 +138,25 @@ def test_trinary_negate_and_raw_modes_classify_like_map_server(tmp_path):
     assert load_map_yaml(write_map(tmp_path, tall)).cells[:, 0].tolist() == [FREE, OCCUPIED]
 
 
-def test_resampling_keeps_a_one_pixel_wall_and_an_open_door(tmp_path):
-    image = np.full((200, 200), 254, dtype=np.uint8)  # 10 m x 10 m at 5 cm
-    image[:, 101] = 0  # a 5 cm wall, off the voxel grid
-    image[90:106, 101] = 254  # an 80 cm door in it
-    world = make_world(f"map:{write_map(tmp_path, image)}")
-    column = world.occupied[1:-1, 101 // 4]
-    assert column.sum() >= 40 - 5, "the thin wall was lost"
-    assert (~column).sum() >= 3, "the door was closed"
+def test_a_map_coarser_than_the_voxels_is_resampled_pixel_for_voxels(tmp_path):
+    image = np.full((10, 20), 254, dtype=np.uint8)  # 8 m x 4 m at 0.4 m
+    image[:, 7] = 0
+    world = make_world(f"map:{write_map(tmp_path, image, resolution=0.4)}")
+    assert world.resolution == 0.2 and world.shape == (20, 40)
+    inner = world.occupied[1:-1, 1:-1]
+    assert inner[:, 13:15].all() and not inner[:, 15:].any() and not inner[:, :13].any()
+    np.testing.assert_array_equal(world.occupied, close_with_frame(resample_occupancy(
+        load_map_yaml(str(tmp_path / "m.yaml")), 0.2)))
 
 
 @pytest.mark.parametrize("spec, message", [
     ("caves:seed=1", "unknown world kind"), ("rooms:seed", "key=value"), ("rooms:seed=x", "not a number"),
-    ("rooms:seed=1,colour=3", "colour"), ("map:", "needs a path"), ("map:/nonexistent/map.yaml", "cannot read")])
+    ("rooms:seed=1,colour=3", "colour"), ("map:", "needs a path"), ("map:/nonexistent/map.yaml", "cannot read"),
+    ("rooms:width=-5", "option 'width' must be a positive"), ("primitives:height=0", "option 'height'"),
+    ("primitives:width=1e9", "more than the limit of 25,000,000"), ("rooms:seed=-1", "option 'seed'"),
+    ("rooms:door_width=nan", "option 'door_width'"), ("primitives:max_objects=2.5", "max_objects")])
 def test_bad_world_specs_are_refused_clearly(spec, message):
-    with pytest.raises((WorldSpecError, ValueError), match=message):
+    with pytest.raises(WorldSpecError, match=message):
         make_world(spec)
 
 
@@ -117,5 +164,5 @@ def test_a_truncated_map_image_is_refused(tmp_path):
     path = write_map(tmp_path, np.full((50, 50), 254, dtype=np.uint8))
     data = (tmp_path / "m.pgm").read_bytes()
     (tmp_path / "m.pgm").write_bytes(data[:len(data) // 3])
-    with pytest.raises(ValueError, match="cannot read map image"):
+    with pytest.raises(WorldSpecError, match="cannot read map image"):
         make_world(f"map:{path}")
