@@ -63,17 +63,8 @@ def mapper_scaling(steps: int) -> dict:
 
 def ros_lockstep(steps: int) -> dict:
     """action -> step_result round trips to a mapper_node in another process."""
-    import rclpy
-    from rclpy.node import Node
-
-    from mav_explore_cli.processes import NodeProcess
-    from mav_explore_mapper.client import MapperClient
-    mapper = NodeProcess.ros2_run("mapper_node", ["-p", "world:=primitives:seed=1"], Path("/tmp"))
-    rclpy.init()
-    node = Node("mav_explore_bench")
-    try:
-        client = MapperClient(node, timeout=30.0)
-        client.wait_ready()
+    from mav_explore_cli.processes import mapper_session
+    with mapper_session("mav_explore_bench", Path("/tmp"), ["-p", "world:=primitives:seed=1"]) as (_, client):
         client.reset(seed=1)
         actions = np.random.default_rng(1).integers(0, 4, size=steps + 100)
         for a in actions[:100]:
@@ -83,10 +74,6 @@ def ros_lockstep(steps: int) -> dict:
             start = time.perf_counter_ns()
             client.step(int(actions[100 + i]))
             times[i] = time.perf_counter_ns() - start
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        mapper.stop()
     ms = times / 1e6
     return {"ros_env_steps_per_s": round(1000.0 / ms.mean(), 1),
             "ros_env_step_ms_p50": round(float(np.percentile(ms, 50)), 3),
@@ -108,7 +95,7 @@ def _env_steps_per_s(env, steps: int, label: str) -> float:
 
 def env_local(steps: int) -> dict:
     """One in-process environment with its preprocessing: threshold only, and with the shipped auto-encoder."""
-    from mav_explore_rl.autoencoder import DEFAULT_CHECKPOINT
+    from mav_explore_rl.denoiser import DEFAULT_CHECKPOINT
     from mav_explore_rl.env import MavExploreEnv
     results = {}
     for key, denoiser, count in (("env_local_steps_per_s", None, steps),
@@ -150,36 +137,20 @@ def recorder(steps: int) -> dict:
     """recorder_node taking the mapper's mission topics while the mapper runs lockstep at full speed."""
     import tempfile
 
-    import rclpy
-    from rclpy.node import Node
-
     from mav_explore_bag.reader import BagReader
-    from mav_explore_bag.recorder_node import is_recording
-    from mav_explore_cli.processes import NodeProcess
-    from mav_explore_mapper.client import MapperClient
+    from mav_explore_cli.processes import mapper_session
     folder = Path(tempfile.mkdtemp(prefix="mav_explore_bench_"))
-    topics = "[" + ", ".join(f"/{t}" for t in MISSION_TOPICS) + "]"
-    rec = NodeProcess.ros2_run("recorder_node", ["-p", f"output:={folder / 'bag'}", "-p", f"topics:={topics}",
-                                                 "-p", "discovery_period:=0.1"], folder)
-    mapper = NodeProcess.ros2_run("mapper_node", ["-p", "world:=primitives:seed=1"], folder)
-    rclpy.init()
-    node = Node("mav_explore_bench")
-    try:
-        client = MapperClient(node, timeout=30.0)
-        client.wait_ready()
-        client.spin_until(lambda: is_recording(node, [f"/{t}" for t in MISSION_TOPICS]),
-                          "recorder_node's subscriptions", 30.0)
+    topics = [f"/{t}" for t in MISSION_TOPICS]
+    recorder_args = ["-p", f"output:={folder / 'bag'}", "-p", f"topics:=[{', '.join(topics)}]",
+                     "-p", "discovery_period:=0.1"]
+    with mapper_session("mav_explore_bench", folder, ["-p", "world:=primitives:seed=1"], recorder_args,
+                        tuple(topics)) as (_, client):
         client.reset(seed=1)
         actions = np.random.default_rng(1).integers(0, 4, size=steps)
         start = time.perf_counter()
         for a in tqdm(actions, desc="recorder under lockstep", unit="step", leave=False):
             client.step(int(a))
         elapsed = time.perf_counter() - start
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        rec.stop(timeout=10.0)
-        mapper.stop()
     counts = {t.name: t.count for t in BagReader(folder / "bag").topics().values()}
     size = sum(f.stat().st_size for f in (folder / "bag").glob("*.mcap"))
     recorded_bytes = sum(len(m.data) for m in BagReader(folder / "bag").messages())

@@ -35,35 +35,25 @@ def random_non_repeating_action(rng: np.random.Generator, refused: int | None) -
 
 
 def run(args) -> int:
-    import rclpy
     from nav_msgs.msg import OccupancyGrid
-    from rclpy.node import Node
 
     from mav_explore_bag.reader import check
-    from mav_explore_bag.recorder_node import is_recording
     from mav_explore_cli import plots
-    from mav_explore_cli.processes import NodeProcess
-    from mav_explore_mapper.client import MapperClient
-    from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
+    from mav_explore_cli.processes import mapper_session
     from mav_explore_mapper.interface import MAP_QOS
+    from mav_explore_mapper.ros_messages import occupancy_from_grid_message
     from mav_explore_mapper.worlds import make_world
 
     args.output.mkdir(parents=True, exist_ok=True)
     print(f"demo: mapper_node on '{args.world}', {args.steps} steps of a random policy over ROS")
-    bag = args.output / "bag"
-    if bag.exists():
-        shutil.rmtree(bag)
-    recorder = NodeProcess.ros2_run("recorder_node", ["-p", f"output:={bag}", "-p", "discovery_period:=0.1", "-p",
-                                                      "topics:=[/step_result, /action, /map, /pose]"], args.output)
-    mapper = NodeProcess.ros2_run("mapper_node", ["-p", f"world:={args.world}", "-p", "map_period:=0.2"],
-                                  args.output)
-    rclpy.init()
-    node = Node("mav_explore_demo")
-    try:
-        client = MapperClient(node, timeout=30.0)
-        client.wait_ready()
-        client.spin_until(lambda: is_recording(node, ["/step_result", "/action", "/map"]),
-                          "recorder_node's subscriptions", 30.0)
+    bag, logs = args.output / "bag", args.output / "logs"
+    for old in (bag, logs):  # keep only this run's bag and logs
+        if old.exists():
+            shutil.rmtree(old)
+    topics = ("/step_result", "/action", "/map", "/pose")
+    recorder_args = ["-p", f"output:={bag}", "-p", "discovery_period:=0.1", "-p", f"topics:=[{', '.join(topics)}]"]
+    mapper_args = ["-p", f"world:={args.world}", "-p", "map_period:=0.2"]
+    with mapper_session("mav_explore_demo", logs, mapper_args, recorder_args, topics[:3]) as (node, client):
         maps: list[OccupancyGrid] = []
         node.create_subscription(OccupancyGrid, "map", maps.append, MAP_QOS)
         response = client.reset(seed=args.seed, world=args.world)
@@ -83,21 +73,12 @@ def run(args) -> int:
         stamp = result.header.stamp
         client.spin_until(lambda: maps and (maps[-1].header.stamp.sec, maps[-1].header.stamp.nanosec)
                            >= (stamp.sec, stamp.nanosec), "topic 'map'", 10.0)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        recorder.stop(timeout=10.0)
-        mapper.stop()
 
-    grid = maps[-1]
-    data = np.array(grid.data, dtype=np.int8).reshape(grid.info.height, grid.info.width)
-    known = np.full(data.shape, UNKNOWN, dtype=np.uint8)
-    known[data == 0], known[data == 100] = FREE, OCCUPIED
-    truth = make_world(args.world).occupied
-    origin = (grid.info.origin.position.x, grid.info.origin.position.y)
+    known, origin, resolution = occupancy_from_grid_message(maps[-1])
+    truth = make_world(args.world)
     plots.coverage_plot({"random (no repeated refused move)": np.array(coverage)}, args.output / "coverage.png",
                         title=f"Coverage over ROS: {args.world.split('/')[-1]}")
-    plots.trajectory_plot(truth, known, origin, grid.info.resolution, np.array(poses),
+    plots.trajectory_plot(truth, known, origin, resolution, np.array(poses),
                           args.output / "trajectory.png", title=f"{args.steps} steps, final coverage "
                                                                 f"{coverage[-1]:.2f}")
     healthy, report, contents = check(bag)

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 PACKAGE = "mav_explore"
@@ -62,3 +63,37 @@ class NodeProcess:
             self.proc.wait()
             return float("inf")
         return time.monotonic() - start
+
+
+@contextmanager
+def mapper_session(name: str, log_dir: Path, mapper_args: list[str], recorder_args: list[str] | None = None,
+                   recorded_topics: tuple[str, ...] = (), timeout: float = 30.0):
+    """A mapper_node (after a recorder_node, when `recorder_args` is given, so that the bag starts whole) in
+    processes of their own, and this process's rclpy node `name` with a MapperClient of that mapper, ready (and
+    the recorder subscribed to `recorded_topics`). Yields (node, client); the processes are stopped by PID and
+    rclpy shut down whatever happens."""
+    import rclpy
+    from rclpy.node import Node
+
+    from mav_explore_bag.recorder_node import is_recording
+    from mav_explore_mapper.client import MapperClient
+    started = []
+    try:
+        if recorder_args is not None:
+            started.append(NodeProcess.ros2_run("recorder_node", recorder_args, log_dir))
+        started.append(NodeProcess.ros2_run("mapper_node", mapper_args, log_dir))
+        rclpy.init()
+        node = Node(name)
+        try:
+            client = MapperClient(node, timeout=timeout)
+            client.wait_ready()
+            if recorded_topics:
+                client.spin_until(lambda: is_recording(node, recorded_topics), "recorder_node's subscriptions",
+                                  timeout)
+            yield node, client
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown()
+    finally:
+        for process in started:
+            process.stop(timeout=10.0)
