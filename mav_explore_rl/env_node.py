@@ -39,7 +39,7 @@ class EnvNode(Node):
         from mav_explore_rl.env import MavExploreEnv
         self.env = MavExploreEnv(transport="ros", world=world, namespace=mapper_namespace or self.get_namespace(),
                                  timeout=timeout, render_mode="rgb_array")
-        self.env.transport.client.cancelled = stop_requested
+        self.env.transport.cancelled = stop_requested
         self.rng = np.random.default_rng(seed)
         self.observation_pub = self.create_publisher(
             Image, "observation", QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))

@@ -52,34 +52,54 @@ class RosTransport:
     """A mapper_node over its `action` / `step_result` topics and `reset` service, lockstep by step id.
 
     It runs in an rclpy context of its own (no signal handlers taken from the application), so it works beside
-    any node of the caller's. Failures raise MapperUnavailable or ValueError naming the topic or service.
+    any node of the caller's. That context is made at the first reset, not when the environment is built: a
+    vector environment builds one in its parent process to read the spaces and then forks its workers, and DDS
+    does not survive a fork. Failures raise MapperUnavailable or ValueError naming the topic or service; a mapper
+    that another client drives too (two environments on one mapper would read each other's answers) is refused.
     """
 
     def __init__(self, namespace: str = "", timeout: float = 10.0, mapper_config: MapperConfig | None = None):
         """`mapper_config`: the submaps the environment expects (resolution, size, truncation); the node's own
         parameters must match, or every answer is refused."""
+        self.config = mapper_config or MapperConfig()
+        self.namespace, self.timeout = namespace, timeout
+        self.cancelled = lambda: False  # a node shutting down sets this, so that no wait outlives it
+        self._context = None
+        self.client = None
+
+    def _connect(self):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
         from mav_explore_mapper.client import MapperClient
-        self.config = mapper_config or MapperConfig()
-        self._context = rclpy.Context()
-        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
-        self._node = rclpy.create_node(f"mav_explore_env_{os.getpid()}_{id(self):x}", context=self._context)
-        self._executor = SingleThreadedExecutor(context=self._context)
-        self._executor.add_node(self._node)
-        self.client = MapperClient(self._node, namespace, timeout, self._executor)
+        if self._context is None:
+            self._context = rclpy.Context()
+            rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
+            self._node = rclpy.create_node(f"mav_explore_env_{os.getpid()}_{id(self):x}", context=self._context)
+            self._executor = SingleThreadedExecutor(context=self._context)
+            self._executor.add_node(self._node)
+            self.client = MapperClient(self._node, self.namespace, self.timeout, self._executor)
+            self.client.cancelled = lambda: self.cancelled()
+        return self.client
 
     def reset(self, seed: int, world: str) -> StepOutput:
         from mav_explore_mapper.ros_messages import step_output_from_message
-        response = self.client.reset(seed=seed, world=world)
+        client = self._connect()
+        client.wait_ready()
+        others = client.other_drivers()
+        if others:
+            raise ValueError(f"the mapper on '{client.action_topic}' is driven by {', '.join(others)} too: give "
+                             "each environment a mapper of its own (a namespace each, see ros_vector_env)")
+        response = client.reset(seed=seed, world=world)
         if not response.success:
-            raise ValueError(f"service '{self.client.reset_service}' refused the reset: {response.message}")
-        return self._checked(response.initial, step_output_from_message, f"service '{self.client.reset_service}'")
+            raise ValueError(f"service '{client.reset_service}' refused the reset: {response.message}")
+        return self._checked(response.initial, step_output_from_message, f"service '{client.reset_service}'")
 
     def step(self, action: int) -> StepOutput:
         from mav_explore_mapper.ros_messages import step_output_from_message
+        if self.client is None:
+            raise CommandError("no episode: call reset first")
         result = self.client.step(action)
         if result.error:
             raise CommandError(result.error)
