@@ -7,3 +7,4 @@ env_node:
     policy: random
     mapper_namespace: ""     # namespace of the mapper_node to drive ("" = this node's)
     timeout: 10.0            # s to wait for the mapper's answers
+    wait_for_mapper: false   # false: exit with code 1 when the mapper does not answer within timeout

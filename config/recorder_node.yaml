@@ -8,3 +8,4 @@ recorder_node:
     chunk_size: 1048576      # bytes; a crash loses at most one chunk
     compression: lz4         # lz4 | zstd | none
     discovery_period: 0.5    # s between looks for new topics
+    wait_for_topics: false   # with topics: take nothing until every one of them has a publisher

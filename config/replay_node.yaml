@@ -6,3 +6,5 @@ replay_node:
     # topics: [/map]         # leave unset to play every topic
     start_offset: 0.0        # s into the bag
     wait_for_subscribers: false
+    # commands: [/uav1/cmd]  # more command topics (ActionCommand topics always are)
+    play_commands: false     # command topics are played only when named in topics or with this

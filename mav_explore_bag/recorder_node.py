@@ -42,12 +42,17 @@ class RecorderNode(Node):
                              1024, 1 << 30)
         compression = declare(self, "compression", "lz4", f"chunk compression: {', '.join(COMPRESSION)}")
         period = declare(self, "discovery_period", 0.5, "seconds between looks for new topics", 0.01, 60.0)
+        self.waiting = declare(self, "wait_for_topics", False, "with 'topics': subscribe once every one of them "
+                               "has a publisher, and keep nothing until every one has delivered a message")
         try:
             self.writer = BagWriter(Path(output or default_output()), max_bytes, max_seconds, chunk_size,
                                     compression)
         except (ValueError, OSError) as exc:
             raise StartupError(f"parameter 'output' / 'compression': {exc}") from exc
         self.wanted = {self.resolve_topic_name(t) for t in (topics or [])}
+        # Topics that have not delivered yet; while any is left, nothing is kept. A publisher matches a new
+        # reader only some time after the reader sees it, so subscribing at once is not enough to start whole.
+        self._silent = set(self.wanted) if self.waiting else set()
         self._recorded: dict[str, object] = {}
         self._skipped: set[str] = set()
         self.failed = False
@@ -60,6 +65,13 @@ class RecorderNode(Node):
     def discover(self) -> None:
         if self.failed:
             return
+        if self.waiting and self.wanted:
+            missing = sorted(t for t in self.wanted if not self.get_publishers_info_by_topic(t))
+            if missing:
+                self.get_logger().info(f"waiting for {', '.join(missing)}", throttle_duration_sec=5.0)
+                return
+            self.waiting = False
+            self.get_logger().info("every topic has a publisher: recording starts once each has delivered")
         for name, types in self.get_topic_names_and_types():
             if name in self._recorded or name in self._skipped or (self.wanted and name not in self.wanted):
                 continue
@@ -84,6 +96,11 @@ class RecorderNode(Node):
         self.received += 1
         if self.failed:
             return
+        if self._silent:
+            self._silent.discard(topic)
+            if self._silent:
+                return
+            self.get_logger().info("every topic has delivered: recording")
         try:
             self.writer.write(topic, data, self.get_clock().now().nanoseconds)
         except BagWriteError as exc:

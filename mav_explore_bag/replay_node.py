@@ -1,7 +1,11 @@
 """replay_node: publishes a bag back onto its topics with the recorded timing (scaled by `rate`), optionally in
 a loop, for a subset of topics and from an offset, with the recorded QoS (latched topics such as `map` stay
 transient local). A damaged bag plays what can be read and reports the rest; topics of message types that are
-not installed here are listed and skipped. It exits when the bag is done (unless it loops)."""
+not installed here are listed and skipped. It exits when the bag is done (unless it loops).
+
+Command topics (every mav_explore_msgs/ActionCommand topic, and those listed in `commands`) are not played unless
+they are asked for by name in `topics` or with `play_commands`: replayed into a running graph, a recorded command
+would make a live mapper move again."""
 from __future__ import annotations
 
 import sys
@@ -16,6 +20,8 @@ from mav_explore_bag.qos import profile_from_yaml
 from mav_explore_bag.reader import BagReader
 from mav_explore_ros.runtime import StartupError, declare, spin_node
 
+COMMAND_TYPES = {"mav_explore_msgs/msg/ActionCommand"}
+
 
 class ReplayNode(Node):
     def __init__(self) -> None:
@@ -27,6 +33,9 @@ class ReplayNode(Node):
         self.start_offset = declare(self, "start_offset", 0.0, "seconds into the bag to start at", 0.0, 1e9)
         self.waiting = declare(self, "wait_for_subscribers", False,
                                "start only once every played topic has a subscriber (none is missed)")
+        extra_commands = declare(self, "commands", Parameter.Type.STRING_ARRAY,
+                                 "more topics that carry commands (ActionCommand topics always do)")
+        play_commands = declare(self, "play_commands", False, "play command topics too")
         if not bag:
             raise StartupError("parameter 'bag' is required: the bag folder or .mcap file to play")
         try:
@@ -34,9 +43,14 @@ class ReplayNode(Node):
         except FileNotFoundError as exc:
             raise StartupError(f"parameter 'bag': {exc}") from exc
         wanted = set(topics or [])
+        commands = set(extra_commands or [])
         self.publishers_by_topic = {}
+        held_back = []
         for name, info in self.reader.topics().items():
             if wanted and name not in wanted:
+                continue
+            if (info.type in COMMAND_TYPES or name in commands) and not (play_commands or name in wanted):
+                held_back.append(name)
                 continue
             try:
                 message_type = import_message_type(info.type)
@@ -48,6 +62,9 @@ class ReplayNode(Node):
         self.played = 0
         self._start_pass()
         self.create_timer(0.001, self._play_due)
+        if held_back:
+            self.get_logger().info(f"not playing command topics {', '.join(sorted(held_back))} (name them in "
+                                   "'topics' or set play_commands:=true to play them)")
         self.get_logger().info(f"playing {len(self.publishers_by_topic)} topics of '{bag}' at x{self.rate}")
 
     def _start_pass(self) -> None:

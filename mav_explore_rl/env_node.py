@@ -34,6 +34,8 @@ class EnvNode(Node):
         self.policy = declare(self, "policy", "random", f"how actions are chosen: {', '.join(POLICIES)}")
         mapper_namespace = declare(self, "mapper_namespace", "", "namespace of the mapper_node to drive")
         timeout = declare(self, "timeout", 10.0, "seconds to wait for the mapper's answers", 0.1, 600.0)
+        self.wait_for_mapper = declare(self, "wait_for_mapper", False,
+                                       "keep trying when the mapper does not answer (else exit with code 1)")
         if self.policy not in POLICIES:
             raise StartupError(f"parameter 'policy' must be one of {POLICIES}, got '{self.policy}'")
         from mav_explore_rl.env import MavExploreEnv
@@ -47,6 +49,7 @@ class EnvNode(Node):
         self._episode = 0
         self._episode_return = 0.0
         self._needs_reset = True
+        self.exit_code = 0
         self.create_timer(0.0, self._step)
 
     def _publish_observation(self) -> None:
@@ -56,8 +59,17 @@ class EnvNode(Node):
     def _step(self) -> None:
         try:
             self._advance()
-        except (MapperUnavailable, ValueError) as exc:
-            # The mapper died, restarted or misbehaved: say so and start a new episode once it answers again.
+        except MapperUnavailable as exc:
+            if stop_requested():
+                return
+            self.get_logger().error(str(exc), throttle_duration_sec=5.0)
+            self._needs_reset = True
+            if not self.wait_for_mapper:
+                self.get_logger().error("giving up (set wait_for_mapper:=true to keep trying)")
+                self.exit_code = 1
+                self.context.try_shutdown()
+        except ValueError as exc:
+            # The mapper misbehaved: say so and start a new episode once it answers properly again.
             self.get_logger().error(str(exc), throttle_duration_sec=5.0)
             self._needs_reset = True
 

@@ -16,7 +16,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 
-DRAIN_LIMIT_S = 2.5  # nodes exit within 3 s of a signal, draining included
+DRAIN_LIMIT_S = 1.0  # nodes exit within 2 s of a signal under load, draining and closing included
 
 
 class StartupError(RuntimeError):
@@ -41,6 +41,10 @@ def declare(node: Node, name: str, default: Any, description: str, low: float | 
         return node.declare_parameter(name, default, descriptor).value
     except ParameterException as exc:
         allowed = f" (allowed: [{low}, {high}])" if low is not None else ""
+        if isinstance(default, float) and "of type 'INTEGER'" in str(exc):
+            # ROS types `-p x:=1` as an integer; say how to write it as the number the parameter is.
+            raise StartupError(f"parameter '{name}' is a floating-point number{allowed}: write it with a decimal "
+                               f"point (e.g. 1.0, not 1); {exc}") from exc
         raise StartupError(f"parameter '{name}' refused: {exc}{allowed}") from exc
 
 
@@ -67,20 +71,28 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
 
     rclpy's default signal handlers turn both signals into a shutdown that ends spin() (or whatever the node was
     doing while it was being built). With `own_signals`, the signals only ask to stop (`stop_requested()`), so
-    that a callback that waits on another rclpy context is not torn apart mid-call. With `drain_s` as well, the
-    node goes on taking what has already arrived (a recorder's last messages) until its `activity()` count has
-    not changed for drain_s seconds, within DRAIN_LIMIT_S in all, then exits. A StartupError ends the process
-    with exit code 2 and its message on stderr.
+    that a callback that waits on another rclpy context is not torn apart mid-call; while the node is still being
+    built (imports included), a signal ends the building at once, as rclpy's handlers do, unless the node drains.
+    With `drain_s` as well, the node goes on taking what has already arrived (a recorder's last messages) until
+    its `activity()` count has not changed for drain_s seconds, within DRAIN_LIMIT_S in all, then exits. A
+    StartupError ends the process with exit code 2 and its message on stderr; otherwise the exit code is the
+    node's `exit_code` (default 0).
     """
     own_signals = own_signals or drain_s > 0
     rclpy.init(args=sys.argv if args is None else args,
                signal_handler_options=SignalHandlerOptions.NO if own_signals else SignalHandlerOptions.ALL)
+    building = [True]
     if own_signals:
+        def on_signal(*_) -> None:
+            _stop.set()
+            if building[0] and not drain_s:
+                raise KeyboardInterrupt  # a slow constructor is not waited for (exits within 3 s of a signal)
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: _stop.set())
+            signal.signal(sig, on_signal)
     node = None
     try:
         node = factory()
+        building[0] = False
         if not own_signals:
             rclpy.spin(node)
         else:
@@ -105,4 +117,4 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return getattr(node, "exit_code", 0)
