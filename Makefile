@@ -43,11 +43,12 @@ $(VENV)/.msgs-stamp: $(VENV)/.deps-stamp $(MSG_SOURCES)
 
 PACKAGE_SOURCES := setup.py setup.cfg package.xml $(wildcard config/*.yaml) \
                    $(shell find mav_explore_ros mav_explore_mapper mav_explore_rl mav_explore_bag mav_explore_cli -name '*.py') \
-                   $(wildcard mav_explore_rl/models/*.pt)
+                   $(wildcard mav_explore_rl/models/*.pt) $(wildcard mav_explore_rl/models/*.json)
 
 # Installed like colcon installs it: console scripts in .venv/bin, package.xml, config and the ament index marker
 # under share/, and the layout `ros2 run` looks up: <prefix>/lib/mav_explore/<exe>.
 $(VENV)/.package-stamp: $(VENV)/.msgs-stamp $(PACKAGE_SOURCES)
+	rm -rf build/lib  # setuptools builds here and would install modules since deleted from the sources
 	$(VPY) -m pip install --quiet --no-deps --no-build-isolation .
 	mkdir -p $(VENV)/lib/mav_explore
 	for exe in $$($(VPY) -c 'from importlib.metadata import distribution; \

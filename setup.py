@@ -14,7 +14,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
     ],
-    package_data={"mav_explore_rl": ["models/*.pt"]},
+    package_data={"mav_explore_rl": ["models/*.pt", "models/*.json"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="mav_explore maintainers",

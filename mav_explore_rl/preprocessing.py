@@ -2,7 +2,8 @@
 
 1. mask known / unknown cells;
 2. normalise the ESDF from [-d, +d] (d = the mapper's truncation) to [0, 1], so 0.5 is an obstacle's surface;
-3. (optionally) smooth it with the denoising auto-encoder, which sees the masked ESDF and the mask;
+3. (optionally) smooth it with the denoising auto-encoder, which sees the masked ESDF and the mask
+   (`denoiser_input`: what the auto-encoder is trained on and what it is given here);
 4. colour-map it: X_new = 255 * min(max(4 (X_old - 0.25), 0), 1), which spreads the band from d/2 inside an
    obstacle to its surface over the whole grey range;
 5. threshold the walls: known cells whose colour is below `wall_threshold` (default 230: the ESDF below about
@@ -38,14 +39,26 @@ def wall_level(wall_threshold: float) -> float:
     return 0.25 + wall_threshold / (4.0 * 255.0)
 
 
+def denoiser_input(esdf: np.ndarray, occupancy: np.ndarray, max_distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """The denoiser's input: (masked normalised ESDF (float32, 0 on unknown cells), known mask (bool)).
+
+    The one definition of it: the observation gives it to the denoiser, training samples its pairs with it."""
+    known = occupancy != UNKNOWN
+    normalised = normalise_esdf(esdf, max_distance)
+    return np.where(known, normalised, np.float32(0.0)).astype(np.float32, copy=False), known
+
+
+def wall_cells(normalised: np.ndarray, known: np.ndarray, wall_threshold: float = DEFAULT_WALL_THRESHOLD) -> np.ndarray:
+    """The walls (bool): known cells whose normalised ESDF is below `wall_level(wall_threshold)`."""
+    return known & (normalised < wall_level(wall_threshold))
+
+
 def observation_frame(esdf: np.ndarray, occupancy: np.ndarray, max_distance: float,
                       wall_threshold: float = DEFAULT_WALL_THRESHOLD, denoiser: DenoiseFn | None = None) -> np.ndarray:
     """(2, H, W) uint8: channel 0 the known mask, channel 1 the walls; 255 where set."""
-    known = occupancy != UNKNOWN
-    normalised = normalise_esdf(esdf, max_distance)
-    if denoiser is not None:
-        normalised = denoiser(np.where(known, normalised, 0.0).astype(np.float32), known)
-    walls = known & (normalised < wall_level(wall_threshold))
+    masked, known = denoiser_input(esdf, occupancy, max_distance)
+    normalised = masked if denoiser is None else denoiser(masked, known)
+    walls = wall_cells(normalised, known, wall_threshold)
     frame = np.empty((2,) + esdf.shape, dtype=np.uint8)
     np.multiply(known, 255, out=frame[0], casting="unsafe")
     np.multiply(walls, 255, out=frame[1], casting="unsafe")
