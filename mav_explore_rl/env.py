@@ -106,9 +106,11 @@ class MavExploreEnv(gym.Env):
     def __init__(self, transport: str = "local", world: str = "primitives", config: EnvConfig | None = None,
                  mapper_config: MapperConfig | None = None, namespace: str = "", timeout: float = 10.0,
                  denoiser: DenoiseFn | str | None = "default", render_mode: str | None = None,
-                 **config_overrides: Any):
+                 observation: str = "thesis", **config_overrides: Any):
         """`denoiser`: "default" (the shipped auto-encoder where it beat threshold-only), None or "none"
-        (threshold only), a checkpoint path, or any callable (masked normalised ESDF, mask) -> smoothed ESDF."""
+        (threshold only), a checkpoint path, or any callable (masked normalised ESDF, mask) -> smoothed ESDF.
+        `observation`: "thesis" (the image stack) or "extended" (a Dict: the image stack, the last action, -1 at
+        an episode's start, and whether the mapper refused it)."""
         self.config = dataclasses.replace(config or EnvConfig(), **config_overrides)
         if transport == "local":
             from mav_explore_rl.transports import LocalTransport
@@ -123,7 +125,15 @@ class MavExploreEnv(gym.Env):
         self.render_mode = render_mode
         size = self.transport.config.submap_size
         self.action_space = gym.spaces.Discrete(4)
-        self.observation_space = gym.spaces.Box(0, 255, (2 * self.config.frames, size, size), dtype=np.uint8)
+        images = gym.spaces.Box(0, 255, (2 * self.config.frames, size, size), dtype=np.uint8)
+        if observation == "thesis":
+            self.observation_space = images
+        elif observation == "extended":
+            self.observation_space = gym.spaces.Dict({"image": images, "last_action": gym.spaces.Discrete(5, start=-1),
+                                                      "collision": gym.spaces.Discrete(2)})
+        else:
+            raise ValueError(f"unknown observation '{observation}' (thesis or extended)")
+        self.observation = observation
         self._stack = FrameStack(self.config.frames, (2, size, size))
         self.rules = EpisodeRules(self.config)
         self._world: str | None = None
@@ -134,10 +144,12 @@ class MavExploreEnv(gym.Env):
     def _next_world(self, force_new: bool) -> str:
         """The spec for this episode: a given world as it is, or a generated kind with a seed of our own."""
         kind, _, options = self.world_spec.partition(":")
-        if kind not in GENERATED_KINDS or "seed=" in options:
+        if kind not in GENERATED_KINDS + ("mixed",) or "seed=" in options:
             return self.world_spec
         every = self.config.world_change_steps
         if self._world is None or force_new or (every and self._world_steps >= every):
+            if kind == "mixed":  # each new world of one of the generated kinds
+                kind, options = GENERATED_KINDS[int(self.np_random.integers(len(GENERATED_KINDS)))], ""
             seed = int(self.np_random.integers(2**31 - 1))
             self._world = f"{kind}:seed={seed}" + (f",{options}" if options else "")
             self._world_steps = 0
@@ -151,9 +163,9 @@ class MavExploreEnv(gym.Env):
         self._episode_world = world
         self.rules.reset()
         self._last_action = -1
-        observation = self._stack.reset(self._frame(output))
+        images = self._stack.reset(self._frame(output))
         self._last_output = output
-        return observation, self._info(output)
+        return self._observation(images, output), self._info(output)
 
     def step(self, action):
         if not self.action_space.contains(action):
@@ -165,7 +177,14 @@ class MavExploreEnv(gym.Env):
         reward, terminated, truncated = self.rules.step(output.new_voxels, output.collision)
         self._last_action = int(action)
         self._last_output = output
-        return self._stack.push(self._frame(output)), reward, terminated, truncated, self._info(output)
+        images = self._stack.push(self._frame(output))
+        return self._observation(images, output), reward, terminated, truncated, self._info(output)
+
+    def _observation(self, images: np.ndarray, output: StepOutput):
+        if self.observation == "thesis":
+            return images
+        return {"image": images, "last_action": np.int64(self._last_action),
+                "collision": np.int64(output.collision)}
 
     def _frame(self, output: StepOutput) -> np.ndarray:
         return observation_frame(output.esdf, output.occupancy, output.max_distance, self.config.wall_threshold,

@@ -1,0 +1,221 @@
+"""The Rainbow-style DQN learner, ROS-free: double Q-learning with a target network, prioritized replay's
+importance weights, dueling and noisy networks, n-step returns and distributional C51 as options. Every component
+can be switched off for ablations (LearnerConfig). It learns from replay batches (mav_explore_rl.replay) and
+acts on observations; training loops (`mav-explore train`, trainer_node) only feed it.
+
+A move the mapper just refused leaves the observation almost unchanged, so a greedy policy would repeat it:
+actions are masked — the last action is never chosen again right after it collided — when acting (greedy or
+random) and in the bootstrap target's argmax.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from mav_explore_rl.networks import ACTIONS, QNetwork
+
+OBSERVATIONS = ("thesis", "extended")
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    gamma: float = 0.99
+    learning_rate: float = 1e-4
+    batch_size: int = 32
+    buffer_size: int = 200_000
+    learning_starts: int = 5_000  # environment steps before the first update
+    train_freq: int = 4  # environment steps (over all actors) per update
+    target_update: int = 2_000  # environment steps between target syncs
+    total_steps: int = 500_000  # what the schedules (epsilon, beta) are spread over
+    exploration_fraction: float = 0.1  # of total_steps, epsilon falls linearly (epsilon-greedy only)
+    exploration_initial_eps: float = 1.0
+    exploration_final_eps: float = 0.02
+    double: bool = True
+    dueling: bool = True
+    noisy: bool = True  # noisy nets explore: epsilon is 0 then
+    sigma0: float = 0.5
+    prioritized: bool = True
+    alpha: float = 0.6
+    beta0: float = 0.4  # importance-weight exponent, annealed linearly to 1 over total_steps
+    n_step: int = 3
+    atoms: int = 1  # 1: one Q-value per action; 51: C51
+    v_min: float = -50.0
+    v_max: float = 50.0
+    max_grad_norm: float = 10.0
+    observation: str = "thesis"  # or "extended": the head also sees the last action and the collision flag
+    mask_refused: bool = True
+    pool: int = 2
+    hidden: int = 256
+
+    def __post_init__(self) -> None:
+        positive = ("learning_rate", "batch_size", "buffer_size", "train_freq", "target_update", "total_steps",
+                    "n_step", "atoms", "pool", "hidden")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"trainer setting '{name}' must be > 0, got {getattr(self, name)!r}")
+        for name in ("gamma", "exploration_fraction", "exploration_initial_eps", "exploration_final_eps", "alpha",
+                     "beta0"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"trainer setting '{name}' must be within [0, 1], got {getattr(self, name)!r}")
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"trainer setting 'observation' must be one of {OBSERVATIONS}, got {self.observation!r}")
+        if self.atoms > 1 and not self.v_min < self.v_max:
+            raise ValueError(f"trainer settings v_min {self.v_min} must be below v_max {self.v_max}")
+
+    def replace(self, **changes) -> "LearnerConfig":
+        return dataclasses.replace(self, **changes)
+
+
+def refused_actions(last_actions: np.ndarray, collisions: np.ndarray) -> np.ndarray:
+    """The action each state must not repeat (its last one, when that collided), or -1."""
+    return np.where(np.asarray(collisions, dtype=bool), np.asarray(last_actions), -1)
+
+
+def linear_schedule(start: float, end: float, duration: float, step: int) -> float:
+    return end if duration <= 0 else start + (end - start) * min(step / duration, 1.0)
+
+
+class DQNLearner:
+    def __init__(self, config: LearnerConfig, channels: int = 8, size: int = 128, device: str = "cpu",
+                 seed: int = 0):
+        self.config = config
+        self.device = torch.device(device)
+        self.shape = (channels, size)
+        torch.manual_seed(seed)
+        self.online = QNetwork(channels, size, extras=config.observation == "extended", dueling=config.dueling,
+                               noisy=config.noisy, atoms=config.atoms, pool=config.pool, hidden=config.hidden,
+                               sigma0=config.sigma0).to(self.device)
+        self.target = copy.deepcopy(self.online)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, eps=1.5e-4)
+        self.support = torch.linspace(config.v_min, config.v_max, config.atoms, device=self.device)
+        self.rng = np.random.default_rng(seed)
+        self.steps = 0  # environment steps seen (the schedules' clock)
+        self.updates = 0
+
+    # --------------------------------------------------------------------------------------------- schedules
+    def epsilon(self, step: int | None = None) -> float:
+        if self.config.noisy:
+            return 0.0
+        c = self.config
+        return linear_schedule(c.exploration_initial_eps, c.exploration_final_eps,
+                               c.exploration_fraction * c.total_steps, self.steps if step is None else step)
+
+    def beta(self, step: int | None = None) -> float:
+        return linear_schedule(self.config.beta0, 1.0, self.config.total_steps, self.steps if step is None else step)
+
+    # ----------------------------------------------------------------------------------------------- acting
+    def _tensors(self, images, last_actions, collisions):
+        return (torch.as_tensor(np.asarray(images), device=self.device),
+                torch.as_tensor(np.asarray(last_actions, dtype=np.int64), device=self.device),
+                torch.as_tensor(np.asarray(collisions, dtype=bool), device=self.device))
+
+    def _expected(self, network: QNetwork, images, last_actions, collisions) -> torch.Tensor:
+        out = network(images, last_actions, collisions)
+        return out if self.config.atoms == 1 else (out.softmax(dim=2) * self.support).sum(dim=2)
+
+    def q_values(self, images, last_actions, collisions, greedy: bool = False) -> np.ndarray:
+        """(B, 4) Q-values; `greedy` uses the noisy layers' mean weights (the policy a server runs)."""
+        self.online.train(not greedy)
+        with torch.no_grad():
+            q = self._expected(self.online, *self._tensors(images, last_actions, collisions))
+        self.online.train()
+        return q.cpu().numpy()
+
+    def act(self, images, last_actions, collisions, greedy: bool = False) -> np.ndarray:
+        """One action per observation: the best Q-value among the allowed moves, or (epsilon-greedy, training
+        only) a random allowed move."""
+        q = self.q_values(images, last_actions, collisions, greedy)
+        refused = refused_actions(last_actions, collisions) if self.config.mask_refused else np.full(len(q), -1)
+        rows = np.nonzero(refused >= 0)[0]
+        q[rows, refused[rows]] = -np.inf
+        actions = q.argmax(axis=1)
+        epsilon = 0.0 if greedy else self.epsilon()
+        if epsilon > 0.0:
+            explore = self.rng.random(len(q)) < epsilon
+            for i in np.nonzero(explore)[0]:
+                allowed = [a for a in range(ACTIONS) if a != refused[i]]
+                actions[i] = allowed[int(self.rng.integers(len(allowed)))]
+        return actions
+
+    # --------------------------------------------------------------------------------------------- learning
+    def update(self, batch) -> dict:
+        """One gradient step on a replay batch; returns the loss and the |TD errors| for the priorities."""
+        c = self.config
+        images, last_actions, collisions = self._tensors(batch.observations, batch.last_actions, batch.collisions)
+        next_images, next_last, next_collisions = self._tensors(batch.next_observations, batch.next_last_actions,
+                                                                batch.next_collisions)
+        actions = torch.as_tensor(batch.actions, dtype=torch.int64, device=self.device)
+        returns = torch.as_tensor(batch.returns, dtype=torch.float32, device=self.device)
+        discounts = torch.as_tensor(np.where(batch.dones, 0.0, batch.discounts), dtype=torch.float32,
+                                    device=self.device)
+        weights = torch.as_tensor(batch.weights, dtype=torch.float32, device=self.device)
+        self.online.reset_noise()
+        self.target.reset_noise()
+        with torch.no_grad():
+            selector = self.online if c.double else self.target
+            next_q = self._expected(selector, next_images, next_last, next_collisions)
+            if c.mask_refused:
+                refused = torch.where(next_collisions, next_last, torch.full_like(next_last, -1))
+                rows = torch.nonzero(refused >= 0).flatten()
+                next_q[rows, refused[rows]] = -torch.inf
+            next_actions = next_q.argmax(dim=1)
+            target_out = self.target(next_images, next_last, next_collisions)
+        out = self.online(images, last_actions, collisions)
+        rows = torch.arange(len(actions), device=self.device)
+        if c.atoms == 1:
+            target = returns + discounts * target_out[rows, next_actions]
+            chosen = out[rows, actions]
+            errors = chosen - target
+            losses = F.smooth_l1_loss(chosen, target, reduction="none")
+        else:
+            target_dist = self._projected(target_out[rows, next_actions].softmax(dim=1), returns, discounts)
+            log_p = out[rows, actions].log_softmax(dim=1)
+            losses = -(target_dist * log_p).sum(dim=1)
+            errors = losses.detach()
+        loss = (weights * losses).mean()
+        self.optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.online.parameters(), c.max_grad_norm)
+        self.optimizer.step()
+        self.updates += 1
+        return {"loss": float(loss.item()), "td_errors": errors.detach().abs().cpu().numpy()}
+
+    def _projected(self, probabilities: torch.Tensor, returns: torch.Tensor, discounts: torch.Tensor):
+        """C51: the target distribution r + gamma^k z projected back onto the fixed support."""
+        c = self.config
+        delta = (c.v_max - c.v_min) / (c.atoms - 1)
+        tz = (returns[:, None] + discounts[:, None] * self.support[None, :]).clamp(c.v_min, c.v_max)
+        b = (tz - c.v_min) / delta
+        low, high = b.floor().long(), b.ceil().long()
+        projected = torch.zeros_like(probabilities)
+        projected.scatter_add_(1, low, probabilities * (high.float() - b + (low == high).float()))
+        projected.scatter_add_(1, high, probabilities * (b - low.float()))
+        return projected
+
+    def sync_target(self) -> None:
+        self.target.load_state_dict(self.online.state_dict())
+
+    # ------------------------------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {"config": dataclasses.asdict(self.config), "shape": self.shape, "online": self.online.state_dict(),
+                "target": self.target.state_dict(), "optimizer": self.optimizer.state_dict(), "steps": self.steps,
+                "updates": self.updates, "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.steps, self.updates = int(state["steps"]), int(state["updates"])
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+
+    @classmethod
+    def from_state(cls, state: dict, device: str = "cpu") -> "DQNLearner":
+        learner = cls(LearnerConfig(**state["config"]), *state["shape"], device=device)
+        learner.load_state_dict(state)
+        return learner

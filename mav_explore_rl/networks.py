@@ -1,0 +1,100 @@
+"""The Q-network of the Rainbow-style DQN: a CNN torso on the stacked binary frames, dueling value/advantage heads
+(thesis eq. 2.10: Q = V + A - mean A), factorised noisy linear layers (Fortunato et al., sigma0 = 0.5), and
+optionally a distribution over returns (C51) instead of one value per action.
+
+The torso sees the 128 x 128 window max-pooled by `pool` (2: 64 x 64 cells of 0.4 m; a max keeps one-cell walls
+and frontiers): a Nature-DQN stack costs ~80 ms per batch-32 update on 8 x 128 x 128 on the 2-core CPU, ~14 ms on
+8 x 64 x 64 (the bench measures it). Inputs pooled to less than 36 cells get a small two-layer torso instead
+(the tiny test environments). With the extended observation the head also sees the last action (one-hot) and
+whether it was refused.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+ACTIONS = 4
+EXTRA_FEATURES = ACTIONS + 1  # one-hot last action (all zero at an episode's start) and the collision flag
+
+
+class NoisyLinear(nn.Module):
+    """y = (mu_w + sigma_w * eps_w) x + mu_b + sigma_b * eps_b with factorised Gaussian noise; the mean weights
+    alone in eval mode (the greedy policy a server runs)."""
+
+    def __init__(self, in_features: int, out_features: int, sigma0: float = 0.5):
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight_mu = nn.Parameter(torch.empty(out_features, in_features).uniform_(-bound, bound))
+        self.weight_sigma = nn.Parameter(torch.full((out_features, in_features), sigma0 * bound))
+        self.bias_mu = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound))
+        self.bias_sigma = nn.Parameter(torch.full((out_features,), sigma0 * bound))
+        self.register_buffer("eps_in", torch.zeros(in_features))
+        self.register_buffer("eps_out", torch.zeros(out_features))
+        self.reset_noise()
+
+    @staticmethod
+    def _scaled(size: int, device) -> torch.Tensor:
+        x = torch.randn(size, device=device)
+        return x.sign() * x.abs().sqrt()
+
+    def reset_noise(self) -> None:
+        self.eps_in.copy_(self._scaled(self.eps_in.numel(), self.eps_in.device))
+        self.eps_out.copy_(self._scaled(self.eps_out.numel(), self.eps_out.device))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training:
+            return F.linear(x, self.weight_mu, self.bias_mu)
+        weight = self.weight_mu + self.weight_sigma * torch.outer(self.eps_out, self.eps_in)
+        return F.linear(x, weight, self.bias_mu + self.bias_sigma * self.eps_out)
+
+
+def _torso(channels: int, size: int) -> nn.Sequential:
+    if size >= 36:
+        return nn.Sequential(nn.Conv2d(channels, 32, 8, 4), nn.ReLU(), nn.Conv2d(32, 64, 4, 2), nn.ReLU(),
+                             nn.Conv2d(64, 64, 3, 1), nn.ReLU(), nn.Flatten())
+    return nn.Sequential(nn.Conv2d(channels, 16, 3, 1, 1), nn.ReLU(), nn.Conv2d(16, 32, 3, 2, 1), nn.ReLU(),
+                         nn.Flatten())
+
+
+class QNetwork(nn.Module):
+    def __init__(self, channels: int = 8, size: int = 128, extras: bool = False, dueling: bool = True,
+                 noisy: bool = True, atoms: int = 1, pool: int = 2, hidden: int = 256, sigma0: float = 0.5):
+        super().__init__()
+        if size % pool:
+            raise ValueError(f"the window of {size} cells does not pool by {pool}")
+        self.pool, self.atoms, self.dueling, self.extras = pool, atoms, dueling, extras
+        self.torso = _torso(channels, size // pool)
+        with torch.no_grad():
+            features = self.torso(torch.zeros(1, channels, size // pool, size // pool)).shape[1]
+        features += EXTRA_FEATURES if extras else 0
+
+        def linear(i: int, o: int) -> nn.Module:
+            return NoisyLinear(i, o, sigma0) if noisy else nn.Linear(i, o)
+        self.advantage = nn.Sequential(linear(features, hidden), nn.ReLU(), linear(hidden, ACTIONS * atoms))
+        self.value = nn.Sequential(linear(features, hidden), nn.ReLU(), linear(hidden, atoms)) if dueling else None
+
+    def forward(self, images: torch.Tensor, last_actions: torch.Tensor | None = None,
+                collisions: torch.Tensor | None = None) -> torch.Tensor:
+        """images (B, C, H, W) uint8 0/255 -> (B, 4) Q-values, or (B, 4, atoms) logits with C51."""
+        batch = images.shape[0]
+        if self.pool > 1:
+            c, h, w = images.shape[1:]
+            images = images.view(batch, c, h // self.pool, self.pool, w // self.pool, self.pool).amax(dim=(3, 5))
+        features = self.torso(images.float() * (1.0 / 255.0))
+        if self.extras:
+            one_hot = F.one_hot((last_actions + 1).long(), ACTIONS + 1)[:, 1:].float()  # -1 (none) -> all zero
+            features = torch.cat([features, one_hot, collisions.float().view(batch, 1)], dim=1)
+        advantage = self.advantage(features).view(batch, ACTIONS, self.atoms)
+        if self.dueling:
+            out = self.value(features).view(batch, 1, self.atoms) + advantage - advantage.mean(dim=1, keepdim=True)
+        else:
+            out = advantage
+        return out.squeeze(2) if self.atoms == 1 else out
+
+    def reset_noise(self) -> None:
+        for module in self.modules():
+            if isinstance(module, NoisyLinear):
+                module.reset_noise()

@@ -1,0 +1,164 @@
+"""The DQN learner on a tiny deterministic task whose optimal return is known: it must reach it, and must fail
+when a component is broken on purpose. Action masking, schedules, and checkpoint -> resume."""
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+
+from mav_explore_rl.learner import DQNLearner, LearnerConfig, refused_actions
+from mav_explore_rl.replay import ReplayBuffer
+
+SIZE, FRAMES = 16, 2
+LEFT_END, RIGHT_END, START = 0, 7, 2
+OPTIMAL_RETURN = 1.0 - 0.01 * (RIGHT_END - START - 1)  # five moves right; the last one is paid +1 instead
+
+
+class Chain:
+    """Cells 0..7, start at 2; action 0 goes left, 1 right, 2 and 3 bump into a wall (a collision, no move).
+    The left end pays 0.1 and ends, the right end pays 1.0 and ends; every other step costs 0.01; 30 steps at
+    most. The frame shows the robot's cell as a bright column (channel 0)."""
+
+    def reset(self):
+        self.cell, self.steps = START, 0
+        return self.frame()
+
+    def frame(self) -> np.ndarray:
+        frame = np.zeros((2, SIZE, SIZE), dtype=np.uint8)
+        frame[0, :, 2 * self.cell:2 * self.cell + 2] = 255
+        return frame
+
+    def step(self, action: int):
+        self.steps += 1
+        collision = action >= 2
+        if not collision:
+            self.cell += 1 if action == 1 else -1
+        if self.cell == RIGHT_END:
+            return self.frame(), 1.0, True, False, collision
+        if self.cell == LEFT_END:
+            return self.frame(), 0.1, True, False, collision
+        return self.frame(), -0.01, False, self.steps >= 30, collision
+
+
+def stacked(frames: list[np.ndarray]) -> np.ndarray:
+    return np.concatenate(frames[-FRAMES:], axis=0)
+
+
+def greedy_return(learner: DQNLearner) -> float:
+    env, total = Chain(), 0.0
+    frames = [env.reset()] * FRAMES
+    last, collided = -1, False
+    for _ in range(30):
+        action = int(learner.act(stacked(frames)[None], [last], [collided], greedy=True)[0])
+        frame, reward, terminated, truncated, collided = env.step(action)
+        frames.append(frame)
+        total, last = total + reward, action
+        if terminated or truncated:
+            break
+    return round(total, 6)
+
+
+CONFIG = LearnerConfig(learning_rate=1e-3, buffer_size=5_000, learning_starts=200, train_freq=1, target_update=100,
+                       total_steps=1_500, exploration_fraction=0.3, noisy=False, n_step=3, pool=1, hidden=64)
+
+
+def train_chain(config: LearnerConfig, seed: int = 0, sabotage=None) -> DQNLearner:
+    learner = DQNLearner(config, channels=2 * FRAMES, size=SIZE, seed=seed)
+    replay = ReplayBuffer(config.buffer_size, frame_shape=(2, SIZE, SIZE), frames=FRAMES, n_step=config.n_step,
+                          gamma=config.gamma, prioritized=config.prioritized, alpha=config.alpha, beta0=config.beta0)
+    if sabotage == "frozen target":
+        learner.sync_target = lambda: None
+    env = Chain()
+    frames = [env.reset()] * FRAMES
+    replay.start_episode(0, frames[-1])
+    last, collided = -1, False
+    for step in range(1, config.total_steps + 1):
+        action = int(learner.act(stacked(frames)[None], [last], [collided])[0])
+        frame, reward, terminated, truncated, collided = env.step(action)
+        replay.add(0, action, reward, frame, terminated, truncated, action, collided)
+        frames.append(frame)
+        last = action
+        learner.steps = step
+        if terminated or truncated:
+            frames = [env.reset()] * FRAMES
+            replay.start_episode(0, frames[-1])
+            last, collided = -1, False
+        if step >= config.learning_starts:
+            batch = replay.sample(config.batch_size, learner.rng, beta=learner.beta())
+            if sabotage == "negated weights":
+                batch.weights = -batch.weights
+            result = learner.update(batch)
+            replay.update_priorities(batch.indices, result["td_errors"])
+            if step % config.target_update == 0:
+                learner.sync_target()
+    return learner
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny networks: threads cost more than they give, and results stay reproducible
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("config", [CONFIG, CONFIG.replace(noisy=True, n_step=1, exploration_fraction=0.0),
+                                    CONFIG.replace(atoms=51, v_min=-2.0, v_max=2.0)],
+                         ids=["per-double-dueling-3step", "noisy-1step", "c51"])
+def test_the_learner_reaches_the_optimal_return_of_the_chain(config):
+    assert greedy_return(train_chain(config)) == pytest.approx(OPTIMAL_RETURN)
+
+
+@pytest.mark.parametrize("sabotage", ["frozen target", "negated weights"])
+def test_a_learner_broken_on_purpose_does_not(sabotage):
+    assert greedy_return(train_chain(CONFIG, sabotage=sabotage)) < OPTIMAL_RETURN - 1e-6
+
+
+def test_a_refused_move_is_never_repeated_greedy_or_random():
+    learner = DQNLearner(CONFIG.replace(exploration_initial_eps=1.0, exploration_fraction=1.0), channels=2 * FRAMES,
+                         size=SIZE)
+    images = np.zeros((64, 2 * FRAMES, SIZE, SIZE), dtype=np.uint8)
+    last = np.arange(64) % 4
+    for greedy in (True, False):
+        for _ in range(5):
+            actions = learner.act(images, last, np.ones(64, dtype=bool), greedy=greedy)
+            assert not (actions == last).any()
+    assert (refused_actions(last, np.zeros(64, dtype=bool)) == -1).all()
+    unmasked = DQNLearner(CONFIG.replace(mask_refused=False), channels=2 * FRAMES, size=SIZE)
+    q = unmasked.q_values(images[:1], [0], [True], greedy=True)
+    assert unmasked.act(images[:1], [int(q.argmax())], [True], greedy=True)[0] == q.argmax()  # the ablation
+
+
+def test_schedules_anneal_epsilon_and_beta():
+    learner = DQNLearner(CONFIG, channels=2 * FRAMES, size=SIZE)
+    assert learner.epsilon(0) == 1.0 and learner.epsilon(450) == pytest.approx(0.02)
+    assert learner.epsilon(225) == pytest.approx(0.51)
+    assert learner.beta(0) == pytest.approx(0.4) and learner.beta(1_500) == 1.0 and learner.beta(10**6) == 1.0
+    assert DQNLearner(CONFIG.replace(noisy=True), channels=2 * FRAMES, size=SIZE).epsilon(0) == 0.0
+
+
+def test_a_checkpoint_resumes_with_the_same_next_actions_and_schedules():
+    config = CONFIG.replace(total_steps=600, learning_starts=100)
+    learner = train_chain(config, seed=3)
+    buffer = io.BytesIO()
+    torch.save(learner.state_dict(), buffer)
+    buffer.seek(0)
+    resumed = DQNLearner.from_state(torch.load(buffer, weights_only=False))
+    assert (resumed.steps, resumed.updates) == (learner.steps, learner.updates)
+    assert resumed.epsilon() == learner.epsilon() and resumed.beta() == learner.beta()
+    rng = np.random.default_rng(0)
+    images = (rng.random((16, 2 * FRAMES, SIZE, SIZE)) < 0.2).astype(np.uint8) * 255
+    last, collided = rng.integers(-1, 4, 16), rng.random(16) < 0.5
+    for _ in range(3):  # epsilon-greedy draws from the restored random stream
+        learner.steps = resumed.steps = learner.steps + 37
+        assert (learner.act(images, last, collided) == resumed.act(images, last, collided)).all()
+    for a, b in zip(learner.online.state_dict().values(), resumed.online.state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_impossible_trainer_settings_are_refused_by_name():
+    for name, value in (("batch_size", 0), ("gamma", 1.5), ("observation", "pixels"), ("n_step", 0)):
+        with pytest.raises(ValueError, match=f"'{name}'"):
+            CONFIG.replace(**{name: value})
