@@ -1,4 +1,5 @@
-"""`mav-explore bag info|doctor|export`: look into recorded bags without a ROS install.
+"""`mav-explore bag info|doctor|export`: look into recorded bags, with the ROS Python libraries installed in the
+venv (rclpy and the message packages decode what `export` reads).
 
 info    topics, types, message counts, duration and files
 doctor  integrity check (truncated file, missing index, missing schema, unreadable records); exits 1 on problems
@@ -61,9 +62,10 @@ def export(args) -> int:
     from mav_explore_bag.definitions import import_message_type
     from mav_explore_bag.reader import BagReader
     from mav_explore_cli import plots
-    from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
-    prefix = args.namespace.rstrip("/") + "/" if args.namespace else "/"
-    result_topic, map_topic = f"{prefix}step_result", f"{prefix}map"
+    from mav_explore_mapper.interface import MAP_TOPIC, STEP_RESULT_TOPIC
+    from mav_explore_mapper.ros_messages import occupancy_from_grid_message
+    from mav_explore_ros.names import absolute
+    result_topic, map_topic = absolute(args.namespace, STEP_RESULT_TOPIC), absolute(args.namespace, MAP_TOPIC)
     reader = BagReader(args.bag)
     output = args.output or (args.bag if args.bag.is_dir() else args.bag.parent) / "export"
     output.mkdir(parents=True, exist_ok=True)
@@ -94,11 +96,8 @@ def export(args) -> int:
                         output / "coverage.png", title=f"Coverage: {args.bag.name}")
     pictures = [output / "coverage.png"]
     if grid is not None:
-        data = np.array(grid.data, dtype=np.int8).reshape(grid.info.height, grid.info.width)
-        known = np.full(data.shape, UNKNOWN, dtype=np.uint8)
-        known[data == 0], known[data == 100] = FREE, OCCUPIED
-        plots.trajectory_plot(None, known, (grid.info.origin.position.x, grid.info.origin.position.y),
-                              grid.info.resolution, np.array([(r["x"], r["y"]) for r in episode]),
+        known, origin, resolution = occupancy_from_grid_message(grid)
+        plots.trajectory_plot(None, known, origin, resolution, np.array([(r["x"], r["y"]) for r in episode]),
                               output / "trajectory.png", title=f"Trajectory: {args.bag.name}")
         pictures.append(output / "trajectory.png")
     for problem in reader.problems:

@@ -49,8 +49,8 @@ class LearnerConfig:
     max_grad_norm: float = 10.0
     observation: str = "thesis"  # or "extended": the head also sees the last action and the collision flag
     mask_refused: bool = True
-    pool: int = 2
-    hidden: int = 256
+    pool: int = 4  # the 128 x 128 window seen as 32 x 32 cells of 0.8 m (see networks.py for the costs)
+    hidden: int = 128
 
     def __post_init__(self) -> None:
         positive = ("learning_rate", "batch_size", "buffer_size", "train_freq", "target_update", "total_steps",

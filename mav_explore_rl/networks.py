@@ -51,10 +51,24 @@ class NoisyLinear(nn.Module):
         return F.linear(x, weight, self.bias_mu + self.bias_sigma * self.eps_out)
 
 
+def max_pool(images: torch.Tensor, k: int) -> torch.Tensor:
+    """k x k max-pooling of uint8 images as a maximum of strided views: ~20x faster on the CPU than torch's
+    reductions over a reshaped view, or than pooling after a conversion to float."""
+    pooled = images[:, :, 0::k, 0::k]
+    for i in range(k):
+        for j in range(k):
+            if i or j:
+                pooled = torch.maximum(pooled, images[:, :, i::k, j::k])
+    return pooled
+
+
 def _torso(channels: int, size: int) -> nn.Sequential:
-    if size >= 36:
+    if size >= 64:  # the Nature-DQN stack
         return nn.Sequential(nn.Conv2d(channels, 32, 8, 4), nn.ReLU(), nn.Conv2d(32, 64, 4, 2), nn.ReLU(),
                              nn.Conv2d(64, 64, 3, 1), nn.ReLU(), nn.Flatten())
+    if size >= 32:  # lean: three stride-2 layers, ~1.3 M multiply-adds per 32 x 32 sample
+        return nn.Sequential(nn.Conv2d(channels, 16, 4, 2, 1), nn.ReLU(), nn.Conv2d(16, 32, 4, 2, 1), nn.ReLU(),
+                             nn.Conv2d(32, 32, 3, 2, 1), nn.ReLU(), nn.Flatten())
     return nn.Sequential(nn.Conv2d(channels, 16, 3, 1, 1), nn.ReLU(), nn.Conv2d(16, 32, 3, 2, 1), nn.ReLU(),
                          nn.Flatten())
 
@@ -81,8 +95,7 @@ class QNetwork(nn.Module):
         """images (B, C, H, W) uint8 0/255 -> (B, 4) Q-values, or (B, 4, atoms) logits with C51."""
         batch = images.shape[0]
         if self.pool > 1:
-            c, h, w = images.shape[1:]
-            images = images.view(batch, c, h // self.pool, self.pool, w // self.pool, self.pool).amax(dim=(3, 5))
+            images = max_pool(images, self.pool)
         features = self.torso(images.float() * (1.0 / 255.0))
         if self.extras:
             one_hot = F.one_hot((last_actions + 1).long(), ACTIONS + 1)[:, 1:].float()  # -1 (none) -> all zero

@@ -10,11 +10,13 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from importlib.metadata import distribution
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from conftest import REPO, ros2_run_path, wait_until
 
 PEER = [sys.executable, str(Path(__file__).with_name("echo_peer.py"))]
@@ -56,12 +58,111 @@ def node_arguments(tmp_path):
             "recorder_node": ["-p", f"output:={tmp_path / 'recorded'}"]}
 
 
-def test_nodes_run_from_the_ament_index_with_their_config_files(start_node, ros, node_arguments):
-    for name in node_executables():
+# rclpy declares these on every node; every other parameter is the node's own.
+ROS_OWN_PARAMETERS = {"use_sim_time", "start_type_description_service"}
+# One value per node that differs from its shipped config file (the defaults): only the file can have set it.
+CONFIG_CHANGES = {"env_node": {"seed": 7, "timeout": 12.5}, "mapper_node": {"seed": 5, "map_period": 0.5},
+                  "recorder_node": {"chunk_size": 65536, "compression": "zstd"}, "replay_node": {"rate": 2.5}}
+
+
+def call_service(ros, kind, name: str, requests: list, what: str, timeout: float = 20.0) -> list:
+    """Call a service of another process from the probe node, one request after the other; the responses. A
+    request unanswered for 2 s is sent again (all of these are idempotent): a response can be lost while the
+    server's reply writer has not matched the new client yet."""
+    client = ros.create_client(kind, name)
+    try:
+        wait_until(client.service_is_ready, timeout, f"service '{name}'", spin_node=ros)
+        responses = []
+        for request in requests:
+            deadline = time.monotonic() + timeout
+            while True:
+                future, resend = client.call_async(request), min(time.monotonic() + 2.0, deadline)
+                wait_until(lambda: future.done() or time.monotonic() > resend, timeout, what, spin_node=ros)
+                if future.done():
+                    break
+                client.remove_pending_request(future)
+                assert time.monotonic() < deadline, f"no answer on '{name}' within {timeout} s: {what}"
+            assert future.result() is not None, f"{what}: {future.exception()}"
+            responses.append(future.result())
+        return responses
+    finally:
+        ros.destroy_client(client)
+
+
+def parameters_of(ros, node: str, names: list[str]) -> dict:
+    """The values a running node holds, read back through its `get_parameters` service (None: declared without
+    a value, which the service answers with no value at all)."""
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.parameter import parameter_value_to_python
+    responses = call_service(ros, GetParameters, f"/{node}/get_parameters",
+                             [GetParameters.Request(names=[name]) for name in names], f"{node}'s parameters")
+    return {name: parameter_value_to_python(r.values[0]) if r.values else None for name, r in zip(names, responses)}
+
+
+def ros_arguments_as_values(arguments: list[str]) -> dict:
+    """{name: value} of the `-p name:=value` arguments, values parsed as YAML the way ROS parses them."""
+    return {name: yaml.safe_load(value) for flag, pair in zip(arguments, arguments[1:]) if flag == "-p"
+            for name, value in [pair.split(":=", 1)]}
+
+
+def in_start_order(names: list[str]) -> list[str]:
+    """The mapper first: env_node drives it, and answers its own services between the mapper's answers."""
+    return sorted(names, key=lambda name: name != "mapper_node")
+
+
+def test_nodes_run_from_the_ament_index_with_their_config_files(start_node, ros, node_arguments, tmp_path):
+    """Each node runs with a copy of its config file in which one value or more is changed, and holds every value
+    of that file (what the command line sets on top of it excepted) once it runs."""
+    assert set(CONFIG_CHANGES) == set(node_executables())
+    for name in in_start_order(node_executables()):
         config = REPO / "config" / f"{name}.yaml"
         assert config.is_file(), f"config/{name}.yaml is missing"
-        process = start_node(name, ["--params-file", str(config), *node_arguments.get(name, [])])
-        assert process.proc.poll() is None
+        shipped = yaml.safe_load(config.read_text())[name]["ros__parameters"]
+        assert all(shipped[key] != value for key, value in CONFIG_CHANGES[name].items()), "not a change"
+        changed = tmp_path / f"{name}.yaml"
+        changed.write_text(yaml.safe_dump({name: {"ros__parameters": {**shipped, **CONFIG_CHANGES[name]}}}))
+        arguments = node_arguments.get(name, [])
+        process = start_node(name, ["--params-file", str(changed), *arguments])
+        expected = {**shipped, **CONFIG_CHANGES[name], **ros_arguments_as_values(arguments)}
+        held = parameters_of(ros, name, sorted(expected))
+        assert process.proc.poll() is None, process.output()
+        wrong = {key: (held[key], value) for key, value in expected.items()
+                 if held[key] != value or type(held[key]) is not type(value)}
+        assert not wrong, f"{name}: (held, in the file) {wrong}"
+        if name != "mapper_node":  # the mapper stays for env_node, the others need not load the machine
+            process.stop()
+
+
+def test_parameters_of_env_recorder_and_replay_nodes_are_read_only(start_node, ros, node_arguments):
+    """A change of any of their parameters, to a valid value of its type, is refused naming the parameter, and
+    the value stays."""
+    from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
+    from rclpy.parameter import Parameter
+    start_node("mapper_node")  # env_node's mapper: without one, its steps wait (and its services with them)
+    for name in ("env_node", "recorder_node", "replay_node"):
+        process = start_node(name, node_arguments.get(name, []))
+        listed = call_service(ros, ListParameters, f"/{name}/list_parameters", [ListParameters.Request()],
+                              f"{name}'s parameter names")[0].result.names
+        names = sorted(set(listed) - ROS_OWN_PARAMETERS)
+        assert len(names) >= 5, listed
+        descriptors = call_service(ros, DescribeParameters, f"/{name}/describe_parameters",
+                                   [DescribeParameters.Request(names=names)], f"{name}'s descriptors")[0].descriptors
+        before = parameters_of(ros, name, names)
+        changes = []
+        for descriptor in descriptors:
+            kind, value = Parameter.Type(descriptor.type), before[descriptor.name]
+            new = {Parameter.Type.BOOL: lambda: not value, Parameter.Type.INTEGER: lambda: value + 1,
+                   Parameter.Type.DOUBLE: lambda: value + 0.5, Parameter.Type.STRING: lambda: value + "_changed",
+                   Parameter.Type.STRING_ARRAY: lambda: [*(value or []), "/changed"]}[kind]()
+            changes.append(Parameter(descriptor.name, kind, new).to_parameter_msg())
+        results = call_service(ros, SetParameters, f"/{name}/set_parameters",
+                               [SetParameters.Request(parameters=changes)], f"{name}'s answer to a change")[0].results
+        assert len(results) == len(changes)
+        for change, result in zip(changes, results):
+            assert not result.successful, f"{name} took a change of '{change.name}'"
+            assert re.search(rf"read-only parameter: {re.escape(change.name)}\b", result.reason), result.reason
+        assert parameters_of(ros, name, names) == before, f"{name} changed a refused parameter"
+        process.stop()  # (env_node drives the mapper: it need not load the machine while the others are asked)
 
 
 def filled(kind, rng):
@@ -123,13 +224,17 @@ def test_every_message_and_service_round_trips_through_another_process(start_nod
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_every_node_exits_within_3_s_of_a_signal(start_node, sig, node_arguments):
+def test_every_node_exits_within_3_s_of_a_signal(start_node, ros, sig, node_arguments):
+    """Exit code 0: a node that the signal's default action killed (-sig) did not clean up."""
     assert {"mapper_node", "env_node", "recorder_node", "replay_node"} <= set(node_executables())
     for name in node_executables():
+        # The node found on the graph must be the one started here, not one of an earlier test that is leaving.
+        wait_until(lambda: (name, "/") not in ros.get_node_names_and_namespaces(), 20,
+                   f"no other {name} on the graph", spin_node=ros)
         process = start_node(name, node_arguments.get(name, []))
         seconds = process.stop(sig, timeout=3.0)
-        assert seconds <= 3.0, f"{name} did not exit within 3 s of {sig.name}"
-        assert process.proc.returncode in (0, -sig), f"{name} exited with {process.proc.returncode}"
+        assert seconds <= 3.0, f"{name} did not exit within 3 s of {sig.name}:\n{process.output()}"
+        assert process.proc.returncode == 0, f"{name} exited with {process.proc.returncode}:\n{process.output()}"
         if name == "recorder_node":  # it finished the bag before exiting
             assert Path(node_arguments[name][1].split(":=", 1)[1], "metadata.yaml").is_file()
 
