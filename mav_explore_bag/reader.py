@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Iterator
 
 import yaml
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, SeekingReader
 
 from mav_explore_bag.definitions import UnknownMessageType, import_message_type
@@ -82,7 +82,7 @@ class BagReader:
                                          bytes(message.data))
                 except Exception as exc:  # noqa: BLE001  (mcap, lz4 and zstd each raise their own kinds)
                     self._note(f"{file.name}: unreadable after byte {good} of {file.stat().st_size}: "
-                               f"{type(exc).__name__}: {exc}")
+                               f"{describe_damage(exc)}")
 
     def _note(self, problem: str) -> None:
         if problem not in self.problems:
@@ -104,6 +104,14 @@ class BagReader:
             counts[message.topic] += 1
             types.setdefault(message.topic, message.type)
         return {name: TopicInfo(name, types[name], qos.get(name, ""), counts[name]) for name in types}
+
+
+def describe_damage(exc: Exception) -> str:
+    """What a reader's exception means for the bag, also when the exception itself says nothing."""
+    if isinstance(exc, EndOfFile):
+        return ("the file ends inside a record (truncated: the rest of the last chunk, the summary and the index "
+                "are missing)")
+    return f"{type(exc).__name__}: {exc}" if str(exc) else f"{type(exc).__name__} (a damaged record)"
 
 
 def _channels(file: Path):

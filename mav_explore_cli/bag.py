@@ -1,9 +1,9 @@
 """`mav-explore bag info|doctor|export`: look into recorded bags, with the ROS Python libraries installed in the
 venv (rclpy and the message packages decode what `export` reads).
 
-info    topics, types, message counts, duration and files
+info    topics, types, message counts, duration and files; exits 1 (naming the damage) on a damaged file
 doctor  integrity check (truncated file, missing index, missing schema, unreadable records); exits 1 on problems
-export  a mission to CSV (one row per step_result) and PNGs (coverage over time, trajectory over the map)
+export  a mission to CSV (one row per step_result) and PNGs (coverage of every episode, trajectories over the map)
 """
 from __future__ import annotations
 
@@ -12,6 +12,9 @@ import json
 from pathlib import Path
 
 import numpy as np
+
+
+MAX_TRAJECTORY_PICTURES = 20  # a long recording's CSV has every episode; pictures are drawn for the last ones
 
 
 def add_parser(commands) -> None:
@@ -24,10 +27,12 @@ def add_parser(commands) -> None:
         if verb == "export":
             sub.add_argument("--output", type=Path, help="folder for the CSV and PNGs (default: <bag>/export)")
             sub.add_argument("--namespace", default="", help="robot namespace of the mission topics")
+            sub.add_argument("--episode", type=int, help="only this episode (the mapper's episode id)")
 
 
 def info(args) -> int:
-    from mav_explore_bag.reader import BagReader
+    """The contents; exit code 1 (and the damage named) when a file is damaged, whatever metadata.yaml says."""
+    from mav_explore_bag.reader import BagReader, check
     reader = BagReader(args.bag)
     topics = reader.topics()
     meta = reader.metadata or {}
@@ -41,9 +46,14 @@ def info(args) -> int:
     width = max((len(n) for n in topics), default=5)
     for name, topic in sorted(topics.items()):
         print(f"  {name:<{width}}  {topic.count:>8}  {topic.type}")
-    for problem in reader.problems:
-        print(f"problem: {problem}")
-    return 0
+    healthy, report, _ = check(args.bag)
+    for line in report:
+        if line.startswith("problem"):
+            print(line)
+    if not healthy:
+        print("the bag is damaged: the counts above are what metadata.yaml says, not what can be read "
+              f"(mav-explore bag doctor {args.bag})")
+    return 0 if healthy else 1
 
 
 def doctor(args) -> int:
@@ -84,22 +94,34 @@ def export(args) -> int:
                      "coverage": result.coverage, "new_voxels": result.new_voxels,
                      "known_voxels": result.known_voxels, "collision": int(result.collision)})
     if not rows:
-        print(f"export: no {result_topic} messages in '{args.bag}'")
+        elsewhere = sorted(name[:-len("/step_result")] for name in reader.topics()
+                           if name.endswith("/step_result") and name != result_topic)
+        hint = f"; namespaces with one: {', '.join(elsewhere)} (use --namespace {elsewhere[0]})" if elsewhere else ""
+        print(f"export: no {result_topic} messages in '{args.bag}'{hint}")
         return 1
     with open(output / "mission.csv", "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    last_episode = rows[-1]["episode_id"]
-    episode = [r for r in rows if r["episode_id"] == last_episode]
-    plots.coverage_plot({f"episode {last_episode}": np.array([r["coverage"] for r in episode])},
+    # One numbering everywhere: the mapper's episode id (env_node and the step results carry it too).
+    episodes = sorted({r["episode_id"] for r in rows})
+    if args.episode is not None:
+        if args.episode not in episodes:
+            print(f"export: no episode {args.episode} in '{args.bag}' (episodes: {episodes[0]}..{episodes[-1]})")
+            return 1
+        episodes = [args.episode]
+    by_episode = {e: [r for r in rows if r["episode_id"] == e] for e in episodes}
+    plots.coverage_plot({f"episode {e}": np.array([r["coverage"] for r in by_episode[e]]) for e in episodes},
                         output / "coverage.png", title=f"Coverage: {args.bag.name}")
     pictures = [output / "coverage.png"]
     if grid is not None:
         known, origin, resolution = occupancy_from_grid_message(grid)
-        plots.trajectory_plot(None, known, origin, resolution, np.array([(r["x"], r["y"]) for r in episode]),
-                              output / "trajectory.png", title=f"Trajectory: {args.bag.name}")
-        pictures.append(output / "trajectory.png")
+        for e in episodes[-MAX_TRAJECTORY_PICTURES:]:
+            path = output / f"trajectory_episode_{e}.png"
+            plots.trajectory_plot(None, known, origin, resolution,
+                                  np.array([(r["x"], r["y"]) for r in by_episode[e]]), path,
+                                  title=f"Trajectory of episode {e}: {args.bag.name} (the last map)")
+            pictures.append(path)
     for problem in reader.problems:
         print(f"problem: {problem}")
     print(json.dumps({"rows": len(rows), "csv": str(output / "mission.csv"),

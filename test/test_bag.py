@@ -3,6 +3,7 @@ the graph, inspected, exported, damaged, filled to a full disk, and turned back 
 from __future__ import annotations
 
 import re
+import shutil
 import signal
 import subprocess
 from collections import Counter
@@ -155,8 +156,12 @@ def test_bag_info_doctor_and_export(mission, tmp_path):
     assert export.returncode == 0, export.stdout + export.stderr
     rows = (tmp_path / "mission.csv").read_text().splitlines()
     assert rows[0].startswith("time_s,episode_id,step_id,x,y,coverage") and len(rows) >= STEPS + 2
-    for picture in ("coverage.png", "trajectory.png"):
+    pictures = ["coverage.png"] + sorted(p.name for p in tmp_path.glob("trajectory_episode_*.png"))
+    assert len(pictures) >= 3  # the mission's episodes, each drawn
+    for picture in pictures:
         assert (tmp_path / picture).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    unnamed = mav_explore("bag", "export", mission["bag"], "--output", tmp_path / "unnamed")
+    assert unnamed.returncode == 1 and "namespaces with one: /uav1 (use --namespace /uav1)" in unnamed.stdout
 
 
 def test_replay_publishes_the_bag_with_its_qos(mission, start_node, ros):
@@ -209,10 +214,19 @@ def test_a_truncated_bag_is_reported_and_what_remains_is_played(mission, tmp_pat
     assert any("truncated" in r for r in report)
     doctor = mav_explore("bag", "doctor", damaged)
     assert doctor.returncode == 1 and "truncated" in doctor.stdout
+    info = mav_explore("bag", "info", damaged)
+    assert info.returncode == 1 and "the bag is damaged" in info.stdout and "truncated" in info.stdout
+    with_metadata = tmp_path / "with_metadata"  # a file cut after the recorder finished: metadata.yaml still counts
+    shutil.copytree(source, with_metadata)
+    mcap = sorted(with_metadata.glob("*.mcap"))[0]
+    mcap.write_bytes(mcap.read_bytes()[:int(len(data) * 0.6)])
+    info = mav_explore("bag", "info", with_metadata)
+    assert info.returncode == 1 and "the bag is damaged" in info.stdout, info.stdout
     reader = BagReader(damaged)
     recovered = sum(1 for m in reader.messages() if m.topic == "/uav1/step_result")
     assert 0 < recovered < BagReader(source).topics()["/uav1/step_result"].count
-    assert any("unreadable after byte" in p for p in reader.problems)
+    assert any("unreadable after byte" in p and p.endswith("the summary and the index are missing)")
+               for p in reader.problems), reader.problems
     received = []
     ros.create_subscription(StepResult, "/uav1/step_result", received.append,
                             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
