@@ -162,9 +162,63 @@ def recorder(steps: int) -> dict:
             "recorder_lockstep_steps_per_s": round(steps / elapsed, 1)}
 
 
+def learner(steps: int) -> dict:
+    """The DQN: a batch-1 greedy decision, a batch-32 update, PER sampling, bytes per stored transition."""
+    from mav_explore_rl.learner import DQNLearner, LearnerConfig
+    from mav_explore_rl.replay import ReplayBuffer
+    rng = np.random.default_rng(0)
+    replay = ReplayBuffer(20_000, n_step=3, actors=1)
+    frames = (rng.random((64, 2, 128, 128)) < 0.3).astype(np.uint8) * 255
+    replay.start_episode(0, frames[0])
+    for i in range(5_000):
+        replay.add(0, i % 4, 0.1, frames[i % 64], False, i % 500 == 499, i % 4, False)
+        if i % 500 == 499:
+            replay.start_episode(0, frames[(i + 1) % 64])
+    sample_ms = np.empty(steps)
+    for i in range(steps):
+        start = time.perf_counter_ns()
+        batch = replay.sample(32, rng, beta=0.5)
+        sample_ms[i] = (time.perf_counter_ns() - start) / 1e6
+    dqn = DQNLearner(LearnerConfig())
+    decide_ms, update_ms = np.empty(steps), np.empty(max(10, steps // 10))
+    for i in range(steps):
+        start = time.perf_counter_ns()
+        dqn.act(batch.observations[i % 32][None], [0], [False], greedy=True)
+        decide_ms[i] = (time.perf_counter_ns() - start) / 1e6
+    for i in range(len(update_ms)):
+        start = time.perf_counter_ns()
+        dqn.update(batch)
+        update_ms[i] = (time.perf_counter_ns() - start) / 1e6
+    return {"policy_ms_p50": round(float(np.percentile(decide_ms, 50)), 3),
+            "policy_ms_p99": round(float(np.percentile(decide_ms, 99)), 3),
+            "update_ms_batch32": round(float(np.median(update_ms)), 2),
+            "replay_sample_ms": round(float(np.median(sample_ms)), 3),
+            "replay_bytes_per_transition": round(ReplayBuffer.bytes_needed(1_000_000, n_step=3) / 1e6, 1)}
+
+
+def training(steps: int) -> dict:
+    """`mav-explore train --preset thesis` (train frequency 10, batch 32), learning included, 2 environments."""
+    import tempfile
+
+    from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path
+    config = load_learner_config(preset_path("thesis"), buffer_size=max(10_000, steps), learning_starts=1_000,
+                                 total_steps=steps + 1_000)
+    folder = Path(tempfile.mkdtemp(prefix="mav_explore_bench_train_"))
+    warm = Trainer(config, RunConfig(steps=1_000, envs=2, eval_every=0, checkpoint_every=0, progress=False), folder)
+    warm.run()  # the replay holds learning_starts steps: what follows is learning throughout
+    timed = Trainer(config, RunConfig(steps=1_000 + steps, envs=2, eval_every=0, checkpoint_every=0,
+                                      progress=False), folder, resume=folder)
+    timed.replay = warm.replay
+    updates = timed.learner.updates
+    summary = timed.run()
+    return {"train_env_steps_per_s": summary["env_steps_per_s"],
+            "train_updates_per_s": round((timed.learner.updates - updates) / summary["wall_s"], 1)}
+
+
 BENCHMARKS = {"mapper_core": (mapper_core, 5000), "mapper_scaling": (mapper_scaling, 3000),
               "ros_lockstep": (ros_lockstep, 3000), "env_local": (env_local, 5000),
-              "env_vector": (env_vector, 2000), "recorder": (recorder, 3000)}
+              "env_vector": (env_vector, 2000), "recorder": (recorder, 3000), "learner": (learner, 300),
+              "training": (training, 4000)}
 
 
 def machine() -> dict:
