@@ -125,7 +125,7 @@ class RecorderNode(Node):
 
 
 # After a signal, messages already on their way are still written until none came for this long.
-DRAIN_S = 0.2
+DRAIN_S = 0.5  # on a loaded machine deliveries stall for a few hundred ms; the 1 s cap still bounds the exit
 
 
 def main(args: list[str] | None = None) -> int:

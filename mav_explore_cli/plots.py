@@ -27,6 +27,21 @@ def coverage_plot(curves: dict[str, np.ndarray], path: Path, title: str = "Cover
     return path
 
 
+def learning_curve_plot(runs: dict[str, tuple[list[int], list[float]]], random_level: float, path: Path,
+                        title: str = "Learning curve") -> Path:
+    """Evaluation coverage against environment steps, one line per run, the random policy as a dashed level."""
+    fig, ax = plt.subplots(figsize=(9, 4), layout="constrained")
+    for label, (steps, coverage) in runs.items():
+        ax.plot(steps, coverage, marker="o", label=label)
+    ax.axhline(random_level, color="grey", linestyle="--", label="random (no repeated refused move)")
+    ax.set(xlabel="environment steps", ylabel="mean coverage at the episode's end", title=title, ylim=(0, 1))
+    ax.grid(alpha=0.3)
+    fig.legend(loc="outside right upper")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def _extent(shape: tuple[int, int], origin: tuple[float, float], resolution: float) -> tuple[float, ...]:
     rows, cols = shape
     return (origin[0], origin[0] + cols * resolution, origin[1], origin[1] + rows * resolution)

@@ -33,6 +33,36 @@ def add_parser(commands) -> None:
     parser.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu")
     parser.add_argument("--save-replay", action="store_true", help="also checkpoint the replay buffer (large)")
     parser.set_defaults(run=run)
+    curve = commands.add_parser("learning-curve", help="plot the greedy evaluations of training runs",
+                                description="Coverage at the episode budget against environment steps, one line "
+                                            "per run (its evaluations.json), and the random policy's level on the "
+                                            "same evaluation worlds.")
+    curve.add_argument("runs", type=Path, nargs="+", help="run folders of mav-explore train")
+    curve.add_argument("--out", type=Path, default=Path("docs/img/learning_curve.png"))
+    curve.set_defaults(run=learning_curve)
+
+
+def learning_curve(args) -> int:
+    import numpy as np
+
+    from mav_explore_cli import plots
+    from mav_explore_rl.training import EVAL_SEED_BASE, evaluate, random_policy
+    runs, worlds = {}, None
+    for folder in args.runs:
+        evaluations = json.loads((folder / "evaluations.json").read_text())
+        if not evaluations:
+            print(f"learning-curve: '{folder}' has no evaluation yet")
+            return 1
+        runs[folder.name] = evaluations
+        worlds = worlds or tuple(evaluations[0]["worlds"])
+    random_levels = [r["final_coverage"] for r in evaluate(random_policy(), worlds, seed=EVAL_SEED_BASE)]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    plots.learning_curve_plot({name: ([e["step"] for e in ev], [e["mean_final_coverage"] for e in ev])
+                               for name, ev in runs.items()}, float(np.mean(random_levels)), args.out,
+                              title=f"Greedy coverage at the episode budget on {len(worlds)} unseen worlds")
+    print(json.dumps({"random_mean_final_coverage": round(float(np.mean(random_levels)), 4),
+                      "runs": {name: ev[-1] for name, ev in runs.items()}, "picture": str(args.out)}, indent=2))
+    return 0
 
 
 def run(args) -> int:

@@ -63,13 +63,6 @@ class MapperClient:
                          and self._subscription.get_publisher_count() > 0,
                          f"'{self.reset_service}' / '{self.action_topic}' / '{self.result_topic}'", timeout)
 
-    def other_drivers(self) -> list[str]:
-        """Other nodes that publish commands to this mapper (from the graph; this client's node excluded)."""
-        me = (self.node.get_name(), self.node.get_namespace())
-        return sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                       for info in self.node.get_publishers_info_by_topic(self._action_pub.topic_name)
-                       if (info.node_name, info.node_namespace) != me})
-
     def reset(self, seed: int = -1, world: str = "", timeout: float | None = None) -> ResetEpisode.Response:
         """Call the reset service. A request that went to a mapper that has since died (DDS may still list it)
         is never answered, so an unanswered request is sent again every RESEND_S until the deadline."""

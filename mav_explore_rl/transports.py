@@ -54,8 +54,9 @@ class RosTransport:
     It runs in an rclpy context of its own (no signal handlers taken from the application), so it works beside
     any node of the caller's. That context is made at the first reset, not when the environment is built: a
     vector environment builds one in its parent process to read the spaces and then forks its workers, and DDS
-    does not survive a fork. Failures raise MapperUnavailable or ValueError naming the topic or service; a mapper
-    that another client drives too (two environments on one mapper would read each other's answers) is refused.
+    does not survive a fork. Failures raise MapperUnavailable or ValueError naming the topic or service. Two
+    environments on one mapper would read each other's answers: an answer from another episode than the one this
+    environment started is refused, naming the likely cause.
     """
 
     def __init__(self, namespace: str = "", timeout: float = 10.0, mapper_config: MapperConfig | None = None):
@@ -66,6 +67,7 @@ class RosTransport:
         self.cancelled = lambda: False  # a node shutting down sets this, so that no wait outlives it
         self._context = None
         self.client = None
+        self._episode_id: int | None = None
 
     def _connect(self):
         import rclpy
@@ -86,14 +88,10 @@ class RosTransport:
     def reset(self, seed: int, world: str) -> StepOutput:
         from mav_explore_mapper.ros_messages import step_output_from_message
         client = self._connect()
-        client.wait_ready()
-        others = client.other_drivers()
-        if others:
-            raise ValueError(f"the mapper on '{client.action_topic}' is driven by {', '.join(others)} too: give "
-                             "each environment a mapper of its own (a namespace each, see ros_vector_env)")
         response = client.reset(seed=seed, world=world)
         if not response.success:
             raise ValueError(f"service '{client.reset_service}' refused the reset: {response.message}")
+        self._episode_id = response.initial.episode_id
         return self._checked(response.initial, step_output_from_message, f"service '{client.reset_service}'")
 
     def step(self, action: int) -> StepOutput:
@@ -101,6 +99,10 @@ class RosTransport:
         if self.client is None:
             raise CommandError("no episode: call reset first")
         result = self.client.step(action)
+        if result.episode_id != self._episode_id:
+            raise ValueError(f"answer on topic '{self.client.result_topic}' is of episode {result.episode_id}, this "
+                             f"environment runs episode {self._episode_id}: another client has reset this mapper "
+                             "(give each environment a mapper of its own: a namespace each, see ros_vector_env)")
         if result.error:
             raise CommandError(result.error)
         return self._checked(result, step_output_from_message, f"topic '{self.client.result_topic}'")

@@ -265,7 +265,7 @@ def test_corruption_missing_schema_and_unknown_types_are_reported_not_crashed_on
     assert not ok and any("'/bare' has no schema" in r for r in report)
     assert "unknown_pkg/msg/Thing" in summary["unknown_types"]
     info = mav_explore("bag", "info", tmp_path / "odd.mcap")
-    assert info.returncode == 0 and "unknown_pkg/msg/Thing" in info.stdout
+    assert info.returncode == 1 and "unknown_pkg/msg/Thing" in info.stdout and "no schema" in info.stdout
 
 
 def test_a_full_disk_stops_recording_with_a_clear_error_and_a_readable_bag(start_node, ros, tmp_path):

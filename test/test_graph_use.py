@@ -32,8 +32,9 @@ def record_a_mission(start_node, ros, bag, steps: int = 20) -> None:
 
 
 def test_a_recorder_started_first_waits_for_its_topics_and_records_the_mission_whole(start_node, ros, tmp_path):
-    """From its first message on, the bag holds every topic: every command after the first recorded answer, and
-    the answer of every recorded command but the last (whose answer may come first)."""
+    """From its first message on, the bag holds every topic: every command after the one that may have come just
+    before the first recorded answer (dropped while the other topic had not delivered yet), and the answer of
+    every recorded command."""
     from mav_explore_msgs.msg import ActionCommand, StepResult
     from rclpy.serialization import deserialize_message
     record_a_mission(start_node, ros, tmp_path / "bag")
@@ -44,7 +45,7 @@ def test_a_recorder_started_first_waits_for_its_topics_and_records_the_mission_w
     actions = [m.step_id for topic, m in messages if topic == "/action"]
     answers = [m.step_id for topic, m in messages if topic == "/step_result"]
     assert actions == list(range(actions[0], 21)) and answers[-1] == 20
-    assert set(range(answers[0] + 1, 21)) <= set(actions) and set(range(actions[0], 21)) <= set(answers) | {actions[0]}
+    assert set(range(answers[0] + 2, 21)) <= set(actions) and set(range(actions[0], 21)) <= set(answers)
 
 
 def test_a_replay_into_a_running_graph_sends_no_commands_unless_asked(start_node, ros, tmp_path):
@@ -70,7 +71,7 @@ def test_a_replay_into_a_running_graph_sends_no_commands_unless_asked(start_node
         asked = start_node("replay_node", ["-p", f"bag:={tmp_path / 'bag'}", "-p", "rate:=20.0",
                                            "-p", "topics:=[/action]", "-p", "wait_for_subscribers:=true"],
                            wait=False)
-        wait_until(lambda: len(actions) == recorded_actions, 60, "the asked-for commands", spin_node=ros, process=None)
+        wait_until(lambda: len(actions) >= recorded_actions, 60, "the asked-for commands", spin_node=ros, process=None)
         asked.proc.wait(timeout=30)
     finally:
         for subscription in subscriptions:

@@ -49,8 +49,9 @@ def test_make_vec_over_ros_builds_without_connecting_and_two_envs_on_one_mapper_
     second = MavExploreEnv(transport="ros", namespace="/uav1", world="rooms:seed=1", timeout=30.0)
     try:
         first.reset(seed=1)
-        with pytest.raises(ValueError, match="driven by .*mav_explore_env_.* too"):
-            second.reset(seed=1)
+        second.reset(seed=1)
+        with pytest.raises(ValueError, match="another client has reset this mapper"):
+            first.step(UP)
     finally:
         first.close()
         second.close()
