@@ -2,11 +2,13 @@
 (thesis eq. 2.10: Q = V + A - mean A), factorised noisy linear layers (Fortunato et al., sigma0 = 0.5), and
 optionally a distribution over returns (C51) instead of one value per action.
 
-The torso sees the 128 x 128 window max-pooled by `pool` (2: 64 x 64 cells of 0.4 m; a max keeps one-cell walls
-and frontiers): a Nature-DQN stack costs ~80 ms per batch-32 update on 8 x 128 x 128 on the 2-core CPU, ~14 ms on
-8 x 64 x 64 (the bench measures it). Inputs pooled to less than 36 cells get a small two-layer torso instead
-(the tiny test environments). With the extended observation the head also sees the last action (one-hot) and
-whether it was refused.
+The torso sees the 128 x 128 window max-pooled by `pool` (a max keeps one-cell walls and frontiers). Measured on
+the 2-core CPU (in one process, while other jobs shared the cores, so read them as ratios), a batch-32 update
+(three forward passes and one backward) took 36 ms with the Nature-DQN stack on 8 x 64 x 64 (pool 2) and 20 ms
+with the lean stack on 8 x 32 x 32 (pool 4, hidden 128): the default, since throughput decides how much a
+2-core machine can learn; a greedy batch-1 decision takes about 0.75 ms. Inputs pooled to less than 32 cells
+get a small two-layer torso (the tiny test environments). With the extended observation the head also sees the
+last action (one-hot) and whether it was refused.
 """
 from __future__ import annotations
 
