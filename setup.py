@@ -25,6 +25,8 @@ setup(
         "console_scripts": [
             "mapper_node = mav_explore_mapper.mapper_node:main",
             "env_node = mav_explore_rl.env_node:main",
+            "trainer_node = mav_explore_rl.trainer_node:main",
+            "policy_server_node = mav_explore_rl.policy_server_node:main",
             "recorder_node = mav_explore_bag.recorder_node:main",
             "replay_node = mav_explore_bag.replay_node:main",
             "mav-explore = mav_explore_cli.main:main",

@@ -4,7 +4,11 @@ env_node:
     world: primitives        # a kind without seed draws a new world every 10,000 steps
     seed: 0                  # seed of the first episode
     episodes: 0              # 0: run until stopped
-    policy: random
+    policy: random           # random, or server: every action from policy_server_node (get_action)
     mapper_namespace: ""     # namespace of the mapper_node to drive ("" = this node's)
     timeout: 10.0            # s to wait for the mapper's answers
     wait_for_mapper: false   # false: exit with code 1 when the mapper does not answer within timeout
+    actor_id: 0              # this actor's id towards policy_server_node and trainer_node
+    epsilon: 0.0             # chance of a random move instead of the policy server's
+    send_transitions: false  # true: publish the episodes on transitions for trainer_node
+    transition_batch: 32     # transitions per batch (an episode's end sends at once)

@@ -10,7 +10,10 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/LocalMap.msg"
   "msg/ActionCommand.msg"
   "msg/StepResult.msg"
+  "msg/TransitionBatch.msg"
+  "msg/PolicyWeights.msg"
   "srv/ResetEpisode.srv"
+  "srv/GetAction.srv"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

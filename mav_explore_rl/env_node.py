@@ -1,23 +1,38 @@
 """env_node: an actor that runs episodes of MavExplore-v0 against a running mapper_node over ROS.
 
-It picks actions with a policy (today: uniformly random) and publishes every observation as sensor_msgs/Image on
-`observation` (grey unknown, white known, black walls; up is +y), so a person can watch in RViz or Foxglove.
-The environment talks to the mapper through its own rclpy context, exactly as a training script would.
+It picks actions with a policy and publishes every observation as sensor_msgs/Image on `observation` (grey
+unknown, white known, black walls; up is +y), so a person can watch in RViz or Foxglove. The environment talks to
+the mapper through its own rclpy context, exactly as a training script would.
+
+- policy:=random: uniformly random moves.
+- policy:=server: every action comes from policy_server_node's `get_action`, asked with the stacked observation;
+  the step waits for the answer without blocking the node (the answer resumes it). While no server answers with
+  an action (none running yet, no weights yet) it moves at random and says so.
+- send_transitions:=true: its episodes go to trainer_node in TransitionBatch messages on `transitions`, each
+  carrying the policy version that chose its newest action.
 """
 from __future__ import annotations
 
+import array
 import sys
+import time
 
 import numpy as np
+from mav_explore_msgs.msg import TransitionBatch
+from mav_explore_msgs.srv import GetAction
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from mav_explore_mapper.client import MapperUnavailable
+from mav_explore_rl.policy import TransitionBatcher
+from mav_explore_rl.policy_server_node import GET_ACTION_SERVICE
+from mav_explore_rl.trainer_node import TRANSITIONS_QOS, TRANSITIONS_TOPIC
 from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
 
-POLICIES = ("random",)
+POLICIES = ("random", "server")
+RESEND_S = 2.0  # a get_action request unanswered this long is sent again (a server may have restarted)
 
 
 def image_message(rgb: np.ndarray, header) -> Image:
@@ -36,6 +51,13 @@ class EnvNode(Node):
         timeout = declare(self, "timeout", 10.0, "seconds to wait for the mapper's answers", 0.1, 600.0)
         self.wait_for_mapper = declare(self, "wait_for_mapper", False,
                                        "keep trying when the mapper does not answer (else exit with code 1)")
+        self.actor_id = declare(self, "actor_id", 0, "this actor's id towards policy server and trainer", 0,
+                                2**32 - 1)
+        self.epsilon = declare(self, "epsilon", 0.0, "chance of a random move instead of the server's", 0.0, 1.0)
+        send_transitions = declare(self, "send_transitions", False,
+                                   f"publish the episodes' transitions on '{TRANSITIONS_TOPIC}' for trainer_node")
+        batch_size = declare(self, "transition_batch", 32, "transitions per batch (an episode's end sends at once)",
+                             1, 10_000)
         if self.policy not in POLICIES:
             raise StartupError(f"parameter 'policy' must be one of {POLICIES}, got '{self.policy}'")
         from mav_explore_rl.env import MavExploreEnv
@@ -50,7 +72,18 @@ class EnvNode(Node):
         self._episode_return = 0.0
         self._needs_reset = True
         self.exit_code = 0
-        self.create_timer(0.0, self._step)
+        self._observation, self._info = None, None
+        self._policy_version = 0  # of the weights that chose the last action (0: a random move)
+        self.policy_client = self.create_client(GetAction, GET_ACTION_SERVICE) if self.policy == "server" else None
+        self._pending, self._asked_at = None, 0.0
+        size = self.env.transport.config.submap_size
+        self.batcher = TransitionBatcher((2, size, size), batch_size) if send_transitions else None
+        self._batches_sent = 0
+        if send_transitions:
+            self.transitions_pub = self.create_publisher(TransitionBatch, TRANSITIONS_TOPIC, TRANSITIONS_QOS)
+        self._timer = self.create_timer(0.0, self._step)
+        if self.policy_client is not None:
+            self.create_timer(RESEND_S, self._check_request)
 
     def _publish_observation(self) -> None:
         header = Header(stamp=self.get_clock().now().to_msg(), frame_id="map")
@@ -75,22 +108,88 @@ class EnvNode(Node):
 
     def _advance(self) -> None:
         if self._needs_reset:
-            self.env.reset(seed=self._seed if self._episode == 0 else None)
+            self._observation, self._info = self.env.reset(seed=self._seed if self._episode == 0 else None)
             self._needs_reset, self._episode_return = False, 0.0
+            if self.batcher is not None:
+                self.batcher.start_episode(self._observation[-2:])
             self._publish_observation()
             return
-        _, reward, terminated, truncated, info = self.env.step(int(self.rng.integers(4)))
+        action = self._action()
+        if action is None:
+            return  # asked the policy server: its answer resumes the steps
+        self._observation, reward, terminated, truncated, info = self.env.step(action)
+        self._info = info
         self._episode_return += reward
         self._publish_observation()
+        if self.batcher is not None:
+            self.batcher.add(action, reward, self._observation[-2:], terminated, truncated, info["collision"])
+            if self.batcher.ready():
+                self._send_transitions()
         if terminated or truncated:
             self._episode += 1
+            version = f", policy version {self._policy_version}" if self.policy == "server" else ""
             self.get_logger().info(
                 f"episode {self._episode}: {info['episode_step']} steps, return {self._episode_return:.1f}, "
-                f"coverage {info['coverage']:.3f}, {'terminated' if terminated else 'truncated'}")
+                f"coverage {info['coverage']:.3f}, {'terminated' if terminated else 'truncated'}{version}")
             self._needs_reset = True
             if self.episodes and self._episode >= self.episodes:
                 self.get_logger().info(f"{self._episode} episodes done")
                 self.context.try_shutdown()  # ends spin(); main() then cleans up
+
+    def _random_action(self) -> int:
+        self._policy_version = 0
+        return int(self.rng.integers(4))
+
+    def _action(self) -> int | None:
+        """The next move, or None after sending the policy server a request."""
+        if self.policy == "random":
+            return self._random_action()
+        if self._pending is None:
+            if not self.policy_client.service_is_ready():
+                self.get_logger().warning(f"no policy server on '{self.policy_client.srv_name}': moving at random",
+                                          throttle_duration_sec=5.0)
+                return self._random_action()
+            request = GetAction.Request(actor_id=self.actor_id, last_action=int(self._info["last_action"]),
+                                        collision=bool(self._info["collision"]))
+            request.observation = array.array("B", self._observation.tobytes())
+            self._pending, self._asked_at = self.policy_client.call_async(request), time.monotonic()
+            self._timer.cancel()
+            self._pending.add_done_callback(lambda _: self._timer.reset())
+            return None
+        if not self._pending.done():
+            return None
+        response, self._pending = self._pending.result(), None
+        if response.error:
+            self.get_logger().warning(f"policy server: {response.error}; moving at random", throttle_duration_sec=5.0)
+            return self._random_action()
+        self._policy_version = int(response.policy_version)
+        if self.epsilon and self.rng.random() < self.epsilon:
+            return int(self.rng.integers(4))
+        return int(response.action)
+
+    def _check_request(self) -> None:
+        """Ask again when an answer is overdue: a request to a server that has gone is never answered."""
+        if self._pending is not None and not self._pending.done() and time.monotonic() - self._asked_at > RESEND_S:
+            self.policy_client.remove_pending_request(self._pending)
+            self._pending = None
+            self.get_logger().warning(f"no answer on '{self.policy_client.srv_name}' within {RESEND_S} s: asking "
+                                      "again", throttle_duration_sec=5.0)
+            self._timer.reset()
+
+    def _send_transitions(self) -> None:
+        records = self.batcher.take()
+        msg = TransitionBatch(actor_id=self.actor_id, sequence=self._batches_sent,
+                              policy_version=self._policy_version, frame_channels=records.frame_shape[0],
+                              frame_height=records.frame_shape[1], frame_width=records.frame_shape[2])
+        msg.header = Header(stamp=self.get_clock().now().to_msg(), frame_id="map")
+        # Typed arrays are taken as they are; numpy arrays or lists would be checked element by element.
+        msg.frames = array.array("B", records.frames.tobytes())
+        msg.actions = array.array("b", records.actions.tobytes())
+        msg.rewards = array.array("f", records.rewards.tobytes())
+        msg.endings = array.array("B", records.endings.tobytes())
+        msg.collisions = records.collisions.tolist()
+        self.transitions_pub.publish(msg)
+        self._batches_sent += 1
 
     def destroy_node(self) -> None:
         self.env.close()

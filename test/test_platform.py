@@ -62,7 +62,9 @@ def node_arguments(tmp_path):
 ROS_OWN_PARAMETERS = {"use_sim_time", "start_type_description_service"}
 # One value per node that differs from its shipped config file (the defaults): only the file can have set it.
 CONFIG_CHANGES = {"env_node": {"seed": 7, "timeout": 12.5}, "mapper_node": {"seed": 5, "map_period": 0.5},
-                  "recorder_node": {"chunk_size": 65536, "compression": "zstd"}, "replay_node": {"rate": 2.5}}
+                  "recorder_node": {"chunk_size": 65536, "compression": "zstd"}, "replay_node": {"rate": 2.5},
+                  "trainer_node": {"publish_every": 50, "seed": 3},
+                  "policy_server_node": {"wall_threshold": 200.0, "torch_threads": 2}}
 
 
 def call_service(ros, kind, name: str, requests: list, what: str, timeout: float = 20.0) -> list:
@@ -133,13 +135,13 @@ def test_nodes_run_from_the_ament_index_with_their_config_files(start_node, ros,
             process.stop()
 
 
-def test_parameters_of_env_recorder_and_replay_nodes_are_read_only(start_node, ros, node_arguments):
+def test_parameters_of_every_node_but_the_mapper_are_read_only(start_node, ros, node_arguments):
     """A change of any of their parameters, to a valid value of its type, is refused naming the parameter, and
     the value stays."""
     from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
     from rclpy.parameter import Parameter
     start_node("mapper_node")  # env_node's mapper: without one, its steps wait (and its services with them)
-    for name in ("env_node", "recorder_node", "replay_node"):
+    for name in ("env_node", "recorder_node", "replay_node", "trainer_node", "policy_server_node"):
         process = start_node(name, node_arguments.get(name, []))
         listed = call_service(ros, ListParameters, f"/{name}/list_parameters", [ListParameters.Request()],
                               f"{name}'s parameter names")[0].result.names

@@ -1,0 +1,10 @@
+# policy_server_node parameters (defaults). ros2 run mav_explore policy_server_node --ros-args --params-file config/policy_server_node.yaml
+policy_server_node:
+  ros__parameters:
+    checkpoint: ""             # model.pt to serve at start ("" = wait for weights from trainer_node)
+    frames: 4                  # frames per stacked observation (the environment's)
+    submap_size: 128           # cells per side of the submaps served
+    wall_threshold: 230.0      # colour below which a known cell is a wall (the environment's)
+    drive: false               # true: follow the mapper's step_result and publish its next action
+    mapper_namespace: ""       # the mapper to drive ("" = this node's namespace)
+    torch_threads: 1

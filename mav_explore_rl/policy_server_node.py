@@ -1,0 +1,140 @@
+"""policy_server_node: greedy actions from the learned policy, as a service and, with drive:=true, as commands.
+
+- Service `get_action` (GetAction): a stacked observation, or a raw LocalMap that joins the frame stack kept for
+  the request's actor id (preprocessed as the environment does); answers the action, the Q-values and the
+  version of the weights that answered. A malformed request is answered with `error`, and the server serves on.
+- Weights: the `checkpoint` file at start (exit code 2 naming it when it is missing, corrupt or of other shapes),
+  then every PolicyWeights from trainer_node on `policy_weights`. A swap replaces the model whole between two
+  requests; weights of another network are refused with a logged error, and the old ones stay.
+- drive:=true follows a mapper's `step_result` and publishes its next `action` itself, so that another stack's
+  mapper is driven without env_node.
+
+Everything runs in one executor thread, waiting on DDS: idle, the node uses no CPU (a driving one checks
+five times a second for a command that waits for the mapper's subscription).
+"""
+from __future__ import annotations
+
+import array
+import sys
+from pathlib import Path
+
+import numpy as np
+from mav_explore_msgs.msg import ActionCommand, PolicyWeights, StepResult
+from mav_explore_msgs.srv import GetAction
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from mav_explore_mapper.interface import ACTION_TOPIC, LOCKSTEP_QOS, STEP_RESULT_TOPIC
+from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD
+from mav_explore_rl.trainer_node import WEIGHTS_QOS, WEIGHTS_TOPIC
+from mav_explore_ros.names import namespaced
+from mav_explore_ros.runtime import StartupError, declare, spin_node
+
+GET_ACTION_SERVICE = "get_action"
+# Requests of many actors may arrive at once; rclpy's default of 10 would drop the oldest beyond ten waiting.
+GET_ACTION_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# A command published before the mapper's subscription has matched would be lost: it waits, checked this often.
+UNMATCHED_RETRY_S = 0.2
+
+
+class PolicyServerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("policy_server_node")
+        checkpoint = declare(self, "checkpoint", "",
+                             "policy checkpoint file (model.pt) to serve at start ('': wait for trainer_node)")
+        frames = declare(self, "frames", 4, "frames per stacked observation (the environment's)", 1, 64)
+        size = declare(self, "submap_size", 128, "cells per side of the submaps served", 8, 4096)
+        wall_threshold = declare(self, "wall_threshold", float(DEFAULT_WALL_THRESHOLD),
+                                 "colour below which a known cell is a wall (the environment's)", 1.0, 255.0)
+        drive = declare(self, "drive", False, "follow the mapper's step_result and publish its next action")
+        mapper_namespace = declare(self, "mapper_namespace", "", "namespace of the mapper to drive")
+        threads = declare(self, "torch_threads", 1, "threads torch may use per request", 1, 256)
+        import torch
+
+        from mav_explore_rl.policy import Driver, PolicyError, PolicyServer, load_policy
+        torch.set_num_threads(threads)
+        self.server = PolicyServer(frames, size, wall_threshold)
+        if checkpoint:
+            try:
+                policy = load_policy(Path(checkpoint))  # its errors name the file
+            except PolicyError as exc:
+                raise StartupError(f"parameter 'checkpoint': {exc}") from exc
+            try:
+                self.server.accept(policy)
+            except PolicyError as exc:
+                raise StartupError(f"parameter 'checkpoint': '{checkpoint}': {exc}") from exc
+            self.get_logger().info(f"serving '{checkpoint}' (trained {self.server.policy.steps} steps)")
+        self.create_service(GetAction, GET_ACTION_SERVICE, self._on_get_action, qos_profile=GET_ACTION_QOS)
+        self.create_subscription(PolicyWeights, WEIGHTS_TOPIC, self._on_weights, WEIGHTS_QOS)
+        self.driver = Driver(self.server) if drive else None
+        if drive:
+            self.action_pub = self.create_publisher(ActionCommand, namespaced(mapper_namespace, ACTION_TOPIC),
+                                                    LOCKSTEP_QOS)
+            self.create_subscription(StepResult, namespaced(mapper_namespace, STEP_RESULT_TOPIC), self._on_result,
+                                     LOCKSTEP_QOS)
+            self._unsent: ActionCommand | None = None
+            self.create_timer(UNMATCHED_RETRY_S, self._send_unsent)
+
+    def _on_get_action(self, request: GetAction.Request, response: GetAction.Response) -> GetAction.Response:
+        from mav_explore_rl.policy import PolicyError
+        submap = request.submap
+        if len(request.observation) and (submap.width or submap.height or len(submap.esdf)):
+            answer = self.server.answer_error(PolicyError("give either a submap or an observation, not both"))
+        elif len(request.observation):
+            answer = self.server.act_on_observation(np.frombuffer(request.observation, dtype=np.uint8),
+                                                    request.last_action, request.collision)
+        else:
+            answer = self.server.act_on_submap(
+                request.actor_id, np.frombuffer(submap.esdf, dtype=np.float32),
+                np.frombuffer(submap.occupancy, dtype=np.uint8), submap.width, submap.height, submap.max_distance,
+                request.last_action, request.collision)
+        if answer.error:
+            self.get_logger().warning(f"get_action of actor {request.actor_id}: {answer.error}",
+                                      throttle_duration_sec=5.0)
+        response.action = answer.action
+        response.q_values = array.array("f", answer.q_values.astype(np.float32).tobytes())
+        response.policy_version = answer.version
+        response.error = answer.error
+        return response
+
+    def _on_weights(self, msg: PolicyWeights) -> None:
+        from mav_explore_rl.policy import FORMAT, PolicyError, load_policy
+        try:
+            if msg.format != FORMAT:
+                raise PolicyError(f"format '{msg.format}' is not '{FORMAT}'")
+            self.server.accept(load_policy(bytes(msg.data), msg.version))
+        except PolicyError as exc:
+            self.get_logger().error(f"weights version {msg.version} on '{WEIGHTS_TOPIC}' refused: {exc}")
+            return
+        self.get_logger().info(f"serving weights version {msg.version} (trained {msg.steps} steps)")
+        if self.driver is not None:
+            self._command(*self.driver.retry())
+
+    def _on_result(self, msg: StepResult) -> None:
+        submap = msg.submap
+        self._command(*self.driver.on_result(
+            msg.episode_id, msg.step_id, np.frombuffer(submap.esdf, dtype=np.float32),
+            np.frombuffer(submap.occupancy, dtype=np.uint8), submap.width, submap.height, submap.max_distance,
+            msg.collision, msg.error))
+
+    def _command(self, command, answer) -> None:
+        if command is None:
+            if answer is not None and answer.error:
+                self.get_logger().warning(f"not driving: {answer.error}", throttle_duration_sec=5.0)
+            return
+        step_id, action = command
+        self._unsent = ActionCommand(step_id=step_id, action=action)
+        self._send_unsent()
+
+    def _send_unsent(self) -> None:
+        if self._unsent is not None and self.action_pub.get_subscription_count() > 0:
+            self.action_pub.publish(self._unsent)
+            self._unsent = None
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin_node(PolicyServerNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

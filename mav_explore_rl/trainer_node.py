@@ -1,0 +1,131 @@
+"""trainer_node: the DQN learner fed over ROS. Actors (env_node with send_transitions:=true) publish
+TransitionBatch on `transitions`; the learner trains at its configured ratio of updates to environment steps and
+publishes its policy as PolicyWeights on `policy_weights` (reliable, transient local: a policy server that starts
+late gets the latest) at start and every `publish_every` updates. Checkpoints go to `output` as `mav-explore
+train` writes them (checkpoint.pt, model.pt).
+
+Its learner settings are the LearnerConfig fields, under the same names as in config/trainer_default.yaml:
+`trainer_node --ros-args --params-file config/trainer_default.yaml`.
+"""
+from __future__ import annotations
+
+import array
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+from mav_explore_msgs.msg import PolicyWeights, TransitionBatch
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Header
+
+from mav_explore_ros.runtime import StartupError, declare, spin_node
+
+TRANSITIONS_TOPIC = "transitions"
+WEIGHTS_TOPIC = "policy_weights"
+# A trainer busy with updates may fall behind by 100 batches before a sender's batches are lost.
+TRANSITIONS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+WEIGHTS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+LEARNER_DESCRIPTIONS = {
+    "gamma": "discount factor", "learning_rate": "Adam learning rate", "batch_size": "transitions per update",
+    "buffer_size": "replay capacity in transitions", "learning_starts": "environment steps before the first update",
+    "train_freq": "environment steps (over all actors) per update",
+    "target_update": "environment steps between target network syncs",
+    "total_steps": "steps the epsilon and beta schedules are spread over",
+    "exploration_fraction": "share of total_steps over which epsilon falls (epsilon-greedy only)",
+    "exploration_initial_eps": "epsilon at the start", "exploration_final_eps": "epsilon at the end",
+    "double": "double Q-learning", "dueling": "dueling value/advantage heads",
+    "noisy": "noisy linear layers (then epsilon is 0)", "sigma0": "initial noise scale of the noisy layers",
+    "prioritized": "prioritized replay", "alpha": "priority exponent",
+    "beta0": "importance-weight exponent at the start (annealed to 1)", "n_step": "steps of the n-step returns",
+    "atoms": "1: one Q-value per action; 51: C51", "v_min": "C51 support minimum", "v_max": "C51 support maximum",
+    "max_grad_norm": "gradient norm clip", "observation": "'thesis' (images) or 'extended' (+ last action, collision)",
+    "mask_refused": "never choose a move just refused", "pool": "max-pooling of the window before the torso",
+    "hidden": "units of the hidden layers of the heads",
+}
+
+
+def batch_records(msg: TransitionBatch):
+    from mav_explore_rl.policy import Records
+    return Records(np.frombuffer(msg.frames, dtype=np.uint8), np.frombuffer(msg.actions, dtype=np.int8),
+                   np.frombuffer(msg.rewards, dtype=np.float32), np.frombuffer(msg.endings, dtype=np.uint8),
+                   np.array(msg.collisions, dtype=bool),
+                   (int(msg.frame_channels), int(msg.frame_height), int(msg.frame_width)))
+
+
+class TrainerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("trainer_node")
+        from mav_explore_rl.learner import LearnerConfig
+        settings = {f.name: declare(self, f.name, f.default, LEARNER_DESCRIPTIONS[f.name])
+                    for f in dataclasses.fields(LearnerConfig)}
+        output = declare(self, "output", "", "folder for checkpoint.pt and model.pt ('': none written)")
+        self.publish_every = declare(self, "publish_every", 100, "updates between weight publications", 1, 10**9)
+        self.checkpoint_every = declare(self, "checkpoint_every", 25_000,
+                                        "environment steps between checkpoints (0: only at exit)", 0, 10**12)
+        actors = declare(self, "actors", 8, "most actors (env_nodes) whose transitions are taken", 1, 1024)
+        frames = declare(self, "frames", 4, "frames per stacked observation (the environment's)", 1, 64)
+        size = declare(self, "submap_size", 128, "cells per side of the actors' submaps", 8, 4096)
+        seed = declare(self, "seed", 0, "seed of the network and the replay sampling", 0, 2**31 - 1)
+        threads = declare(self, "torch_threads", 1, "threads torch may use for updates", 1, 256)
+        try:
+            config = LearnerConfig(**settings)
+        except ValueError as exc:
+            raise StartupError(str(exc)) from exc
+        import torch
+
+        from mav_explore_rl.policy import StreamTrainer
+        torch.set_num_threads(threads)
+        try:
+            self.trainer = StreamTrainer(config, (2, size, size), frames, actors, self.publish_every, seed)
+        except ValueError as exc:
+            raise StartupError(f"trainer settings refused: {exc}") from exc
+        self.output = Path(output) if output else None
+        self.weights_pub = self.create_publisher(PolicyWeights, WEIGHTS_TOPIC, WEIGHTS_QOS)
+        self.create_subscription(TransitionBatch, TRANSITIONS_TOPIC, self._on_batch, TRANSITIONS_QOS)
+        self._publish_weights()  # the untrained network: actors can ask a policy server at once
+
+    def _on_batch(self, msg: TransitionBatch) -> None:
+        from mav_explore_rl.policy import PolicyError
+        trainer = self.trainer
+        before = trainer.learner.steps
+        dropped = trainer.feeder.dropped
+        try:
+            due = trainer.ingest(int(msg.actor_id), int(msg.sequence), batch_records(msg))
+        except PolicyError as exc:
+            self.get_logger().error(str(exc), throttle_duration_sec=5.0)
+            return
+        if trainer.feeder.dropped != dropped:
+            self.get_logger().warning(f"{trainer.feeder.dropped} transitions skipped so far: batches were lost "
+                                      "(the trainer falls behind its actors)", throttle_duration_sec=5.0)
+        if due:
+            self._publish_weights()
+        every = self.checkpoint_every
+        if self.output is not None and every and before // every != trainer.learner.steps // every:
+            trainer.checkpoint(self.output)
+
+    def _publish_weights(self) -> None:
+        trainer = self.trainer
+        version, data = trainer.weights()
+        msg = PolicyWeights(header=Header(stamp=self.get_clock().now().to_msg()), version=version,
+                            format=PolicyWeights.FORMAT_DQN, steps=trainer.learner.steps)
+        msg.data = array.array("B", data)  # a typed array is taken as it is; bytes would be checked one by one
+        self.weights_pub.publish(msg)
+        loss = f", loss {np.mean(trainer.losses):.4f}" if trainer.losses else ""
+        self.get_logger().info(f"weights version {version}: {trainer.learner.steps} steps, "
+                               f"{trainer.learner.updates} updates{loss}")
+
+    def destroy_node(self) -> None:
+        if self.output is not None:
+            self.trainer.checkpoint(self.output)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin_node(TrainerNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,300 @@
+"""The learner's graph as separate processes: env_node actors -> transitions -> trainer_node -> weights ->
+policy_server_node -> actions. Weights swapped under concurrent requests, malformed requests answered with an
+error, unusable checkpoints and weights refused, a mapper driven by the policy server alone, clean exits."""
+from __future__ import annotations
+
+import array
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import wait_until
+
+from mav_explore_rl.learner import LearnerConfig
+from mav_explore_rl.policy import StreamTrainer, load_policy, weights_bytes
+from mav_explore_rl.training import policy_checkpoint
+
+# 128 x 128 pooled by 8 is 16 x 16: the small torso, so that four processes train fast on 2 cores.
+SMALL = LearnerConfig(hidden=16, pool=8, buffer_size=1000, learning_starts=50, batch_size=8, train_freq=4,
+                      target_update=200)
+SMALL_ARGS = ["-p", "hidden:=16", "-p", "pool:=8", "-p", "buffer_size:=1000", "-p", "learning_starts:=50", "-p",
+              "batch_size:=8", "-p", "target_update:=200"]
+OBSERVATION_SIZE = 8 * 128 * 128
+TIMEOUT_S = 120.0
+
+
+def learner_of(seed: int, config: LearnerConfig = SMALL):
+    return StreamTrainer(config, (2, 128, 128), frames=4, actors=1, seed=seed).learner
+
+
+def weights_message(learner, version: int):
+    from mav_explore_msgs.msg import PolicyWeights
+    msg = PolicyWeights(version=version, format=PolicyWeights.FORMAT_DQN, steps=0)
+    msg.data = array.array("B", weights_bytes(learner))
+    return msg
+
+
+def observation_request(observation: np.ndarray, last_action: int = -1, collision: bool = False, actor: int = 0):
+    from mav_explore_msgs.srv import GetAction
+    request = GetAction.Request(actor_id=actor, last_action=last_action, collision=collision)
+    request.observation = array.array("B", observation.astype(np.uint8).tobytes())
+    return request
+
+
+def submap_request(esdf: np.ndarray, occupancy: np.ndarray, last_action: int, actor: int, max_distance=2.0):
+    from mav_explore_msgs.srv import GetAction
+    request = GetAction.Request(actor_id=actor, last_action=last_action)
+    submap = request.submap
+    submap.width, submap.height = esdf.shape[1], esdf.shape[0]
+    submap.resolution, submap.max_distance = 0.2, max_distance
+    submap.esdf = array.array("f", esdf.astype(np.float32).tobytes())
+    submap.occupancy = array.array("B", occupancy.astype(np.uint8).tobytes())
+    return request
+
+
+class ActionClients:
+    """Clients of get_action in the test process; `ask` sends requests at once and waits for every answer.
+
+    A server answers a new client into the void until its reply writer has matched that client, although the
+    service is ready: each client first sends an empty request (answered with an error) until one is answered."""
+
+    RESEND_S = 2.0
+
+    def __init__(self, ros, count: int = 1):
+        from mav_explore_msgs.srv import GetAction
+        self.ros = ros
+        self.clients = [ros.create_client(GetAction, "get_action") for _ in range(count)]
+        wait_until(lambda: all(c.service_is_ready() for c in self.clients), 30, "service 'get_action'", spin_node=ros)
+        for client in self.clients:
+            deadline = time.monotonic() + 30
+            while True:
+                future, resend = client.call_async(GetAction.Request()), time.monotonic() + self.RESEND_S
+                wait_until(lambda: future.done() or time.monotonic() > resend, 30, "a first answer", spin_node=ros)
+                if future.done():
+                    break
+                client.remove_pending_request(future)
+                assert time.monotonic() < deadline, "get_action never answered"
+
+    def ask(self, requests: list, what: str = "get_action answers") -> list:
+        futures = [self.clients[k % len(self.clients)].call_async(r) for k, r in enumerate(requests)]
+        wait_until(lambda: all(f.done() for f in futures), 30, what, spin_node=self.ros)
+        return [f.result() for f in futures]
+
+    def close(self) -> None:
+        for client in self.clients:
+            self.ros.destroy_client(client)
+
+
+@pytest.fixture
+def owned(ros):
+    """Publishers and subscriptions that a test makes on the session's probe node, destroyed after it (a
+    transient-local weights publisher left behind would hand its weights to the next test's server)."""
+    from rclpy.publisher import Publisher
+    entities = []
+    yield entities
+    for entity in reversed(entities):
+        if isinstance(entity, Publisher):
+            ros.destroy_publisher(entity)
+        else:
+            ros.destroy_subscription(entity)
+
+
+def rosout_watcher(ros, owned, node_name: str):
+    """The texts of `node_name`'s log messages as they arrive on /rosout."""
+    from rcl_interfaces.msg import Log
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    texts: list[str] = []
+    owned.append(ros.create_subscription(Log, "/rosout", lambda m: texts.append(m.msg) if m.name == node_name else None,
+                                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                                                    durability=DurabilityPolicy.TRANSIENT_LOCAL)))
+    return texts
+
+
+def weights_publisher(ros, owned):
+    from mav_explore_msgs.msg import PolicyWeights
+
+    from mav_explore_rl.trainer_node import WEIGHTS_QOS
+    owned.append(ros.create_publisher(PolicyWeights, "policy_weights", WEIGHTS_QOS))
+    return owned[-1]
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+
+
+# --------------------------------------------------------------------------------------------------- the graph
+def test_four_processes_learn_over_ros_and_exit_cleanly(start_node, ros, owned, tmp_path):
+    """Transitions reach the trainer, its weights the policy server, whose rising versions come back in the
+    answers env_node gets (the versions its transition batches carry); all four exit with code 0 on SIGINT, the
+    trainer leaving a checkpoint as `mav-explore train` does."""
+    from mav_explore_msgs.msg import PolicyWeights, TransitionBatch
+
+    from mav_explore_rl.trainer_node import TRANSITIONS_QOS, WEIGHTS_QOS
+    batches, weights = [], []
+    owned.append(ros.create_subscription(TransitionBatch, "transitions", batches.append, TRANSITIONS_QOS))
+    owned.append(ros.create_subscription(PolicyWeights, "policy_weights", weights.append, WEIGHTS_QOS))
+    out = tmp_path / "trainer"
+    processes = [start_node("mapper_node", ["-p", "world:=rooms:seed=2"]),
+                 start_node("trainer_node", [*SMALL_ARGS, "-p", "publish_every:=5", "-p", f"output:={out}"]),
+                 start_node("policy_server_node"),
+                 start_node("env_node", ["-p", "policy:=server", "-p", "send_transitions:=true", "-p",
+                                         "transition_batch:=16", "-p", "world:=rooms:seed=2"])]
+    served = lambda: [b.policy_version for b in batches]  # noqa: E731
+    wait_until(lambda: len(set(served()) - {0}) >= 3, TIMEOUT_S, "three policy versions in env_node's batches",
+               spin_node=ros, process=processes[3])
+    assert served() == sorted(served()), "policy versions went back"
+    assert weights and max(w.version for w in weights) >= max(served())
+    actor = {b.actor_id for b in batches}
+    assert actor == {0} and [b.sequence for b in batches] == list(range(batches[0].sequence,
+                                                                         batches[0].sequence + len(batches)))
+    clients = ActionClients(ros)
+    answer = clients.ask([observation_request(np.zeros(OBSERVATION_SIZE))])[0]
+    clients.close()
+    assert answer.error == "" and answer.policy_version >= max(served())
+    for process in reversed(processes):
+        assert process.stop(signal.SIGINT, timeout=3.0) <= 3.0, f"{process.name}:\n{process.output()}"
+        assert process.proc.returncode == 0, f"{process.name} exited {process.proc.returncode}:\n{process.output()}"
+    assert load_policy(out / "model.pt").shape == (8, 128)
+    assert torch.load(out / "checkpoint.pt", weights_only=False)["learner"]["steps"] > SMALL.learning_starts
+
+
+# ------------------------------------------------------------------------------------------------ the server
+def test_every_answer_comes_from_one_consistent_model_during_hot_swaps(start_node, ros, owned):
+    """Requests from three clients at once while new weights keep arriving: each answer's Q-values are exactly
+    those of the version it names."""
+    start_node("policy_server_node")
+    publisher = weights_publisher(ros, owned)
+    rng = np.random.default_rng(0)
+    observation = (rng.integers(0, 2, (8, 128, 128)) * 255).astype(np.uint8)
+    expected = {}
+    clients = ActionClients(ros, count=3)
+    seen = set()
+    for version in range(1, 6):
+        learner = learner_of(seed=version)
+        expected[version] = learner.q_values(observation[None], [-1], [False], greedy=True)[0]
+        publisher.publish(weights_message(learner, version))
+        while version not in seen:  # until the swap has happened: answers before it name older versions
+            for answer in clients.ask([observation_request(observation) for _ in range(12)]):
+                if version == 1 and answer.error.startswith("no policy yet"):
+                    continue
+                assert answer.error == "", answer.error
+                assert answer.policy_version in expected, answer.policy_version
+                np.testing.assert_allclose(answer.q_values, expected[answer.policy_version], rtol=1e-5, atol=1e-6)
+                seen.add(answer.policy_version)
+    assert seen == set(expected)
+    clients.close()
+
+
+def test_malformed_requests_are_answered_with_an_error_and_it_serves_on(start_node, ros, tmp_path):
+    """Wrong sizes, NaN, an unknown actor, a bad last action: an error each, then a good answer. Between
+    requests the server uses no measurable CPU."""
+    checkpoint = tmp_path / "model.pt"
+    learner = learner_of(seed=1)
+    torch.save(policy_checkpoint(learner), checkpoint)
+    server = start_node("policy_server_node", ["-p", f"checkpoint:={checkpoint}"])
+    clients = ActionClients(ros)
+    rng = np.random.default_rng(2)
+    esdf = rng.uniform(-2, 2, (128, 128)).astype(np.float32)
+    occupancy = rng.integers(0, 3, (128, 128)).astype(np.uint8)
+    nan = esdf.copy()
+    nan[3, 4] = np.nan
+    both = submap_request(esdf, occupancy, -1, actor=0)
+    both.observation = array.array("B", bytes(OBSERVATION_SIZE))
+    bad = {"observation has 100 values": observation_request(np.zeros(100)),
+           "must be 0 or 255": observation_request(np.full(OBSERVATION_SIZE, 3)),
+           "last_action 7 is not": observation_request(np.zeros(OBSERVATION_SIZE), last_action=7),
+           "collision is set but last_action is -1": observation_request(np.zeros(OBSERVATION_SIZE), -1, True),
+           "submap is 64 x 64 cells": submap_request(esdf[:64, :64], occupancy[:64, :64], -1, actor=0),
+           "NaN": submap_request(nan, occupancy, -1, actor=0),
+           "unknown actor 9": submap_request(esdf, occupancy, 2, actor=9),
+           "not both": both}
+    answers = clients.ask(list(bad.values()))
+    for (error, _), answer in zip(bad.items(), answers):
+        assert error in answer.error, (error, answer.error)
+    good = clients.ask([submap_request(esdf, occupancy, -1, actor=9), submap_request(esdf, occupancy, 1, actor=9)])
+    assert [a.error for a in good] == ["", ""] and all(len(a.q_values) == 4 for a in good)
+    assert server.proc.poll() is None
+
+    # Idle: CPU time over the start of another node (a server refusing a missing checkpoint, which exits).
+    cpu_before, started = cpu_seconds(server.pid), time.monotonic()
+    other = start_node("policy_server_node", ["-p", f"checkpoint:={tmp_path / 'missing.pt'}"], wait=False)
+    other.proc.wait(timeout=60)
+    used, elapsed = cpu_seconds(server.pid) - cpu_before, time.monotonic() - started
+    assert other.proc.returncode == 2 and "missing.pt" in other.output() and "does not exist" in other.output()
+    assert used <= 0.05 * elapsed + 0.02, f"idle server used {used:.3f} s of CPU in {elapsed:.2f} s"
+    clients.close()
+
+
+@pytest.mark.parametrize("kind", ["corrupt", "wrong shapes"])
+def test_an_unusable_checkpoint_file_exits_with_code_2_naming_it(start_node, tmp_path, kind):
+    checkpoint = tmp_path / f"{kind.replace(' ', '_')}.pt"
+    if kind == "corrupt":
+        torch.save(policy_checkpoint(learner_of(seed=1)), checkpoint)
+        checkpoint.write_bytes(checkpoint.read_bytes()[:500])  # a truncated copy
+    else:  # a network for 64 x 64 submaps, served on 128 x 128
+        torch.save(policy_checkpoint(StreamTrainer(SMALL, (2, 64, 64), frames=4, actors=1).learner), checkpoint)
+    process = start_node("policy_server_node", ["-p", f"checkpoint:={checkpoint}"], wait=False)
+    process.proc.wait(timeout=60)
+    assert process.proc.returncode == 2, process.output()
+    assert str(checkpoint) in process.output() and "parameter 'checkpoint'" in process.output()
+
+
+def test_weights_of_another_shape_are_refused_and_the_old_ones_served(start_node, ros, owned):
+    start_node("policy_server_node")
+    log = rosout_watcher(ros, owned, "policy_server_node")
+    publisher = weights_publisher(ros, owned)
+    publisher.publish(weights_message(learner_of(seed=1), 1))
+    wait_until(lambda: any("serving weights version 1" in text for text in log), 30, "version 1 served",
+               spin_node=ros)
+    publisher.publish(weights_message(learner_of(seed=2, config=SMALL.replace(hidden=32)), 2))
+    wait_until(lambda: any("weights version 2" in text and "refused" in text for text in log), 30,
+               "version 2 refused", spin_node=ros)
+    clients = ActionClients(ros)
+    answer = clients.ask([observation_request(np.zeros(OBSERVATION_SIZE))])[0]
+    assert (answer.error, answer.policy_version) == ("", 1)
+    publisher.publish(weights_message(learner_of(seed=3), 3))
+    wait_until(lambda: any("serving weights version 3" in text for text in log), 30, "version 3 served",
+               spin_node=ros)
+    assert clients.ask([observation_request(np.zeros(OBSERVATION_SIZE))])[0].policy_version == 3
+    clients.close()
+
+
+def test_the_policy_server_drives_a_mapper_without_env_node(start_node, ros, owned, tmp_path):
+    """drive:=true: after a reset, the mapper's steps come from the policy server's commands alone."""
+    from mav_explore_msgs.msg import StepResult
+
+    from mav_explore_mapper.client import MapperClient
+    from mav_explore_mapper.interface import LOCKSTEP_QOS
+    checkpoint = tmp_path / "model.pt"
+    torch.save(policy_checkpoint(learner_of(seed=4)), checkpoint)
+    start_node("mapper_node", ["-p", "world:=rooms:seed=3"])
+    start_node("policy_server_node", ["-p", f"checkpoint:={checkpoint}", "-p", "drive:=true"])
+    results = []
+    owned.append(ros.create_subscription(StepResult, "step_result", results.append, LOCKSTEP_QOS))
+    client = MapperClient(ros, timeout=30.0)
+    client.wait_ready()
+    def endpoints(topic: str, info) -> set[str]:
+        return {i.node_name for i in info(topic)}
+    wait_until(lambda: "policy_server_node" in endpoints("/step_result", ros.get_subscriptions_info_by_topic)
+               and "policy_server_node" in endpoints("/action", ros.get_publishers_info_by_topic),
+               30, "the policy server on step_result and action", spin_node=ros)
+    # The graph shows the server subscribed before the mapper's writer may have matched it: a reset's answer
+    # (volatile, like every lockstep message) can pass it by. Then nothing is driven, and the test resets again.
+    deadline = time.monotonic() + 60
+    while True:
+        episode = client.reset(seed=3).initial.episode_id
+        driven = lambda: [r for r in results if r.episode_id == episode and r.step_id > 0]  # noqa: E731
+        resend = time.monotonic() + 5.0
+        wait_until(lambda: driven() or time.monotonic() > resend, 60, "a first driven step", spin_node=ros)
+        if driven():
+            break
+        assert time.monotonic() < deadline, "the policy server drove no step after a reset"
+    wait_until(lambda: any(r.step_id >= 20 for r in driven()), 60, "20 steps driven by the policy server",
+               spin_node=ros)
+    assert all(r.error == "" for r in driven())
+    client.close()
