@@ -55,7 +55,7 @@ def test_a_replay_into_a_running_graph_sends_no_commands_unless_asked(start_node
     reader = BagReader(tmp_path / "bag")
     recorded = [deserialize_message(m.data, StepResult) for m in reader.messages({"/step_result"})]
     recorded_actions = reader.topics()["/action"].count
-    start_node("mapper_node", ["-p", "world:=rooms:seed=1"])  # a live mapper that would obey replayed commands
+    live = start_node("mapper_node", ["-p", "world:=rooms:seed=1"])  # a live mapper that would obey replayed commands
     actions, results = [], []
     subscriptions = [ros.create_subscription(ActionCommand, "/action", actions.append, LOCKSTEP_QOS),
                      ros.create_subscription(StepResult, "/step_result", results.append, LOCKSTEP_QOS)]
@@ -68,6 +68,9 @@ def test_a_replay_into_a_running_graph_sends_no_commands_unless_asked(start_node
         assert actions == [] and all(r.error == "" for r in results), [r.error for r in results if r.error][:3]
         # The bag's answers; the live mapper answered no command (its own reset answer has step id 0).
         assert sum(r.step_id > 0 for r in results) == sum(r.step_id > 0 for r in recorded)
+        # Asked for by name, the commands are played. Without the mapper, this test's subscription is the only
+        # one, so wait_for_subscribers waits for it (the mapper's alone would let the replay start before it).
+        live.stop()
         asked = start_node("replay_node", ["-p", f"bag:={tmp_path / 'bag'}", "-p", "rate:=20.0",
                                            "-p", "topics:=[/action]", "-p", "wait_for_subscribers:=true"],
                            wait=False)
