@@ -82,31 +82,30 @@ def test_a_replay_into_a_running_graph_sends_no_commands_unless_asked(start_node
 
 
 def test_every_node_exits_within_2_s_of_sigterm_under_three_robots_traffic(start_node, ros, tmp_path):
+    """Three robots, each a mapper driven by its env_node at full speed, and one recorder taking their missions.
+    Progress is read from the actors' logs, so that this process adds no reader of its own to the traffic."""
     robots = ["/uav1", "/uav2", "/uav3"]
-    processes = {}
-    processes["recorder_node"] = start_node("recorder_node", ["-p", f"output:={tmp_path / 'bag'}",
-                                                              "-p", "discovery_period:=0.1"])
+    topics = [f"{robot}/{name}" for robot in robots for name in ("step_result", "action")]
+    processes = {"recorder_node": start_node("recorder_node", ["-p", f"output:={tmp_path / 'bag'}",
+                                                               "-p", f"topics:=[{', '.join(topics)}]",
+                                                               "-p", "discovery_period:=0.1"])}
     for robot in robots:
         processes[f"mapper_node {robot}"] = start_node(
             "mapper_node", ["-r", f"__ns:={robot}", "-p", "world:=rooms:seed=1"], namespace=robot)
         processes[f"env_node {robot}"] = start_node(
             "env_node", ["-r", f"__ns:={robot}", "-p", "world:=rooms:seed=1", "-p", "timeout:=30.0"],
             namespace=robot)
-    from mav_explore_msgs.msg import StepResult
-    topics = [f"{robot}/step_result" for robot in robots]
-    wait_until(lambda: is_recording(ros, topics), 60, "the recorder on every robot's step_result", spin_node=ros)
-    seen = {topic: [] for topic in topics}
-    subscriptions = [ros.create_subscription(StepResult, topic, seen[topic].append, LOCKSTEP_QOS) for topic in topics]
-    wait_until(lambda: all(len(answers) > 20 for answers in seen.values()), 60, "every robot stepping",
-               spin_node=ros)
-    for subscription in subscriptions:
-        ros.destroy_subscription(subscription)
+    wait_until(lambda: is_recording(ros, topics), 60, "the recorder on every robot's mission", spin_node=ros)
+    actors = [processes[f"env_node {robot}"] for robot in robots]
+    wait_until(lambda: all("episode 2:" in actor.output() for actor in actors), 120,
+               "every robot through two episodes", spin_node=ros)
     seconds = {name: process.stop(signal.SIGTERM, timeout=5.0) for name, process in processes.items()}
     slow = {name: round(s, 2) for name, s in seconds.items() if s > 2.0}
     assert not slow, f"nodes took more than 2 s to exit on SIGTERM: {slow}"
     codes = {name: process.proc.returncode for name, process in processes.items()}
     assert set(codes.values()) == {0}, codes
-    assert BagReader(tmp_path / "bag").topics()["/uav1/step_result"].count > 0
+    counts = {name: topic.count for name, topic in BagReader(tmp_path / "bag").topics().items()}
+    assert all(counts[f"{robot}/step_result"] > 0 for robot in robots), counts
 
 
 def test_an_actor_without_its_mapper_gives_up_after_its_timeout(start_node):
