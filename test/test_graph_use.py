@@ -109,7 +109,8 @@ def test_every_node_exits_within_2_s_of_sigterm_under_three_robots_traffic(start
 
 
 def test_an_actor_without_its_mapper_gives_up_after_its_timeout(start_node):
-    actor = start_node("env_node", ["-p", "episodes:=1", "-p", "timeout:=1.0", "-p", "mapper_namespace:=/nobody"])
+    actor = start_node("env_node", ["-p", "episodes:=1", "-p", "timeout:=1.0", "-p", "mapper_namespace:=/nobody"],
+                       wait=False)  # it may have given up before the graph shows it
     deadline = time.monotonic() + 30.0
     code = actor.proc.wait(timeout=max(deadline - time.monotonic(), 0.0))
     assert code == 1, actor.output()
