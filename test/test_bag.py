@@ -645,17 +645,18 @@ def test_duration_splits_and_replay_offset_and_unknown_types(tmp_path, monkeypat
     clock = [0.0]
     monkeypatch.setattr(writer_module.time, "monotonic", lambda: clock[0])
     writer = BagWriter(tmp_path / "timed", max_seconds=1.0)
-    writer.add_topic("/chatter", "std_msgs/msg/String", "")
+    writer.add_topic("/timed_chatter", "std_msgs/msg/String", "")
     for i in range(30):
         clock[0] = i * 0.1  # 3 s of recording
-        writer.write("/chatter", serialize_message(String(data=str(i))), int(i * 1e8))
+        writer.write("/timed_chatter", serialize_message(String(data=str(i))), int(i * 1e8))
     writer.close()
     monkeypatch.undo()
     files = yaml.safe_load((tmp_path / "timed" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["files"]
     assert len(files) == 3 and [f["message_count"] for f in files] == [10, 10, 10]
-    # Played from 2 s on: the last 10 messages only.
+    # Played from 2 s on: the last 10 messages only. (A topic of this test's own: wait_for_subscribers must wait
+    # for this subscription, not be satisfied by one an earlier test left on another topic of the same name.)
     received = []
-    ros.create_subscription(String, "/chatter", received.append, QoSProfile(depth=100,
+    ros.create_subscription(String, "/timed_chatter", received.append, QoSProfile(depth=100,
                                                                            reliability=ReliabilityPolicy.RELIABLE))
     replay = start_node("replay_node", ["-p", f"bag:={tmp_path / 'timed'}", "-p", "start_offset:=2.0",
                                         "-p", "wait_for_subscribers:=true", "-p", "rate:=10.0"], wait=False)
@@ -668,7 +669,7 @@ def test_duration_splits_and_replay_offset_and_unknown_types(tmp_path, monkeypat
     with open(tmp_path / "mixed" / "mixed.mcap", "wb") as stream:
         mcap = Writer(stream)
         mcap.start(profile="ros2")
-        known = mcap.register_channel("/chatter", "cdr", mcap.register_schema(
+        known = mcap.register_channel("/mixed_chatter", "cdr", mcap.register_schema(
             "std_msgs/msg/String", "ros2msg", b"string data\n"), {"offered_qos_profiles": ""})
         odd = mcap.register_channel("/thing", "cdr", mcap.register_schema(
             "unknown_pkg/msg/Thing", "ros2msg", b"int32 value\n"), {"offered_qos_profiles": ""})
@@ -676,7 +677,9 @@ def test_duration_splits_and_replay_offset_and_unknown_types(tmp_path, monkeypat
             mcap.add_message(known, i, serialize_message(String(data=f"m{i}")), i)
             mcap.add_message(odd, i, b"\x00\x01\x00\x00\x07\x00\x00\x00", i)
         mcap.finish()
-    received.clear()
+    received = []
+    ros.create_subscription(String, "/mixed_chatter", received.append, QoSProfile(
+        depth=100, reliability=ReliabilityPolicy.RELIABLE))
     replay = start_node("replay_node", ["-p", f"bag:={tmp_path / 'mixed' / 'mixed.mcap'}",
                                         "-p", "wait_for_subscribers:=true"], wait=False)
     wait_until(lambda: replay.proc.poll() is not None, 30, "the mixed replay to finish", spin_node=ros)
