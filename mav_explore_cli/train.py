@@ -5,8 +5,8 @@ atomically (<out>/checkpoint.pt: weights, optimiser, step counters, RNG states a
 policy alone, for policy_server_node and `mav-explore evaluate`).
 
 --resume DIR continues a run with its step counter and schedules. The replay buffer itself is not checkpointed
-(it is refilled for learning_starts steps after a resume) unless --save-replay. Ctrl-C writes a final checkpoint
-and exits cleanly.
+(it is refilled for learning_starts steps after a resume) unless --save-replay. Ctrl-C (SIGINT) or SIGTERM writes
+a final checkpoint and exits cleanly.
 """
 from __future__ import annotations
 

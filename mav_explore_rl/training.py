@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import signal
 import time
 from dataclasses import dataclass, field
 from functools import partial
@@ -71,6 +72,10 @@ class RunConfig:
     device: str = "cpu"
     save_replay: bool = False
     progress: bool = True
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def newest_frames(observations: np.ndarray) -> np.ndarray:
@@ -205,6 +210,9 @@ class Trainer:
                    dynamic_ncols=True, desc="training")
         started, start_steps = time.monotonic(), learner.steps
         interrupted = False
+        # SIGINT and SIGTERM both end the run with a final checkpoint; a shell starts background jobs with SIGINT
+        # ignored, so its handler is set explicitly.
+        previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             while learner.steps < run.steps:
                 actions = learner.act(observations, infos["last_action"], infos["collision"])
@@ -238,6 +246,8 @@ class Trainer:
             interrupted = True
             bar.write("interrupted: writing a checkpoint")
         finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
             bar.close()
             envs.close()
         self.checkpoint()

@@ -162,3 +162,34 @@ def test_impossible_trainer_settings_are_refused_by_name():
     for name, value in (("batch_size", 0), ("gamma", 1.5), ("observation", "pixels"), ("n_step", 0)):
         with pytest.raises(ValueError, match=f"'{name}'"):
             CONFIG.replace(**{name: value})
+
+
+def test_mav_explore_train_stops_on_sigterm_with_a_checkpoint_and_resumes_from_its_step(tmp_path):
+    """A background run (SIGINT ignored, as a shell starts it) ends on SIGTERM with a final checkpoint; --resume
+    continues from that step counter."""
+    import signal
+    import subprocess
+
+    from conftest import ros2_run_path
+    command = [ros2_run_path("mav-explore"), "train", "--steps", "1000000", "--envs", "1", "--world", "rooms:seed=1",
+               "--eval-every", "0", "--checkpoint-every", "0", "--buffer-size", "2000", "--out", str(tmp_path / "run")]
+    run = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        seen = ""
+        while "step/s" not in seen:  # the progress bar has drawn a rate: the loop is stepping
+            seen += run.stderr.read(64)
+            assert run.poll() is None, seen
+        run.send_signal(signal.SIGTERM)
+        out, err = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0 and "interrupted: writing a checkpoint" in out, err[-2000:]
+    state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    stopped_at = state["learner"]["steps"]
+    assert 0 < stopped_at < 1_000_000 and (tmp_path / "run" / "model.pt").is_file()
+    resumed = subprocess.run([ros2_run_path("mav-explore"), "train", "--resume", str(tmp_path / "run"), "--steps",
+                              str(stopped_at + 20)], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["learner"]["steps"] == stopped_at + 20
