@@ -6,6 +6,7 @@ gives every message before the damage; what could not be read is reported in `pr
 """
 from __future__ import annotations
 
+import struct
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -108,7 +109,7 @@ class BagReader:
 
 def describe_damage(exc: Exception) -> str:
     """What a reader's exception means for the bag, also when the exception itself says nothing."""
-    if isinstance(exc, EndOfFile):
+    if isinstance(exc, (EndOfFile, struct.error)):  # struct.error: a record's fields cut short
         return ("the file ends inside a record (truncated: the rest of the last chunk, the summary and the index "
                 "are missing)")
     return f"{type(exc).__name__}: {exc}" if str(exc) else f"{type(exc).__name__} (a damaged record)"
