@@ -13,33 +13,34 @@ from mav_explore_mapper.cells import FREE, OCCUPIED  # noqa: E402
 from mav_explore_mapper.worlds import World  # noqa: E402
 
 
-def coverage_plot(curves: dict[str, np.ndarray], path: Path, title: str = "Coverage") -> Path:
-    """One line per run: coverage (observed share of the observable free space) against steps; the legend sits
-    beside the axes, where it hides no curve."""
+def _curves_plot(lines: dict[str, tuple], path: Path, xlabel: str, ylabel: str, title: str, marker: str | None = None,
+                 level: tuple[float, str] | None = None) -> Path:
+    """Lines of coverage (0..1) against steps, an optional dashed level, the legend beside the axes (where it hides
+    no curve)."""
     fig, ax = plt.subplots(figsize=(9, 4), layout="constrained")
-    for label, coverage in curves.items():
-        ax.plot(np.arange(len(coverage)), coverage, label=label)
-    ax.set(xlabel="step", ylabel="coverage", title=title, ylim=(0, 1))
+    for label, (steps, values) in lines.items():
+        ax.plot(steps, values, marker=marker, label=label)
+    if level is not None:
+        ax.axhline(level[0], color="grey", linestyle="--", label=level[1])
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title, ylim=(0, 1))
     ax.grid(alpha=0.3)
     fig.legend(loc="outside right upper")
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def coverage_plot(curves: dict[str, np.ndarray], path: Path, title: str = "Coverage") -> Path:
+    """One line per run: coverage (observed share of the observable free space) against steps."""
+    return _curves_plot({label: (np.arange(len(c)), c) for label, c in curves.items()}, path, "step", "coverage",
+                        title)
 
 
 def learning_curve_plot(runs: dict[str, tuple[list[int], list[float]]], random_level: float, path: Path,
                         title: str = "Learning curve") -> Path:
     """Evaluation coverage against environment steps, one line per run, the random policy as a dashed level."""
-    fig, ax = plt.subplots(figsize=(9, 4), layout="constrained")
-    for label, (steps, coverage) in runs.items():
-        ax.plot(steps, coverage, marker="o", label=label)
-    ax.axhline(random_level, color="grey", linestyle="--", label="random (no repeated refused move)")
-    ax.set(xlabel="environment steps", ylabel="mean coverage at the episode's end", title=title, ylim=(0, 1))
-    ax.grid(alpha=0.3)
-    fig.legend(loc="outside right upper")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _curves_plot(runs, path, "environment steps", "mean coverage at the episode's end", title, marker="o",
+                        level=(random_level, "random (no repeated refused move)"))
 
 
 def _extent(shape: tuple[int, int], origin: tuple[float, float], resolution: float) -> tuple[float, ...]:
