@@ -20,7 +20,9 @@ def add_parser(commands) -> None:
                         help="config/trainer_<preset>.yaml (thesis: its Table 3.1)")
     parser.add_argument("--config", type=Path, help="a trainer YAML of your own instead of the preset")
     parser.add_argument("--steps", type=int, default=500_000, help="environment steps in all (over every env)")
-    parser.add_argument("--envs", type=int, default=2, help="environments in parallel (one process each)")
+    parser.add_argument("--envs", type=int, default=2, help="environments stepped together (one batched decision)")
+    parser.add_argument("--vector", choices=("sync", "async"), default="sync",
+                        help="step the environments in this process (fastest on 2 cores) or one process each")
     parser.add_argument("--observation", choices=("thesis", "extended"), help="overrides the preset's")
     parser.add_argument("--buffer-size", type=int, help="overrides the preset's replay capacity")
     parser.add_argument("--world", default="primitives", help="training worlds: a kind (primitives, rooms, mixed) "
@@ -73,7 +75,7 @@ def run(args) -> int:
                                              total_steps=args.steps)
         run_config = RunConfig(steps=args.steps, envs=args.envs, world=args.world, eval_every=args.eval_every,
                                checkpoint_every=args.checkpoint_every, seed=args.seed, device=args.device,
-                               save_replay=args.save_replay)
+                               vector=args.vector, save_replay=args.save_replay)
         trainer = Trainer(learner_config, run_config, args.resume or args.out, resume=args.resume)
     except (ValueError, MemoryError) as exc:
         print(f"mav-explore train: {exc}")

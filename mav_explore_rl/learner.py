@@ -91,7 +91,8 @@ class DQNLearner:
                                noisy=config.noisy, atoms=config.atoms, pool=config.pool, hidden=config.hidden,
                                sigma0=config.sigma0).to(self.device)
         self.target = copy.deepcopy(self.online)
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, eps=1.5e-4)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, eps=1.5e-4,
+                                          fused=True)  # one kernel for all parameters: ~1 ms less per update
         self.support = torch.linspace(config.v_min, config.v_max, config.atoms, device=self.device)
         self.rng = np.random.default_rng(seed)
         self.steps = 0  # environment steps seen (the schedules' clock)
@@ -120,11 +121,15 @@ class DQNLearner:
 
     def q_values(self, images, last_actions, collisions, greedy: bool = False) -> np.ndarray:
         """(B, 4) Q-values; `greedy` uses the noisy layers' mean weights (the policy a server runs)."""
-        self.online.train(not greedy)
+        tensors = self._tensors(images, last_actions, collisions)
         with torch.no_grad():
-            q = self._expected(self.online, *self._tensors(images, last_actions, collisions))
-        self.online.train()
-        return q.cpu().numpy()
+            if not greedy:  # switching modes walks every module: not at every training step
+                return self._expected(self.online, *tensors).cpu().numpy()
+            self.online.eval()
+            try:
+                return self._expected(self.online, *tensors).cpu().numpy()
+            finally:
+                self.online.train()
 
     def act(self, images, last_actions, collisions, greedy: bool = False) -> np.ndarray:
         """One action per observation: the best Q-value among the allowed moves, or (epsilon-greedy, training
@@ -184,6 +189,22 @@ class DQNLearner:
         self.optimizer.step()
         self.updates += 1
         return {"loss": float(loss.item()), "td_errors": errors.detach().abs().cpu().numpy()}
+
+    def learn(self, replay, before: int) -> list[float]:
+        """The updates (train_freq) and target syncs (target_update) owed for the environment steps from `before`
+        to `self.steps`, on batches from `replay`, whose priorities it updates; the losses of those updates."""
+        c = self.config
+        if self.steps < c.learning_starts or len(replay) == 0 or len(replay) < min(c.learning_starts, c.buffer_size):
+            return []
+        losses = []
+        for _ in range(self.steps // c.train_freq - before // c.train_freq):
+            batch = replay.sample(c.batch_size, self.rng, beta=self.beta(), pool=c.pool)
+            result = self.update(batch)
+            replay.update_priorities(batch.indices, result["td_errors"])
+            losses.append(result["loss"])
+        if before // c.target_update != self.steps // c.target_update:
+            self.sync_target()
+        return losses
 
     def _projected(self, probabilities: torch.Tensor, returns: torch.Tensor, discounts: torch.Tensor):
         """C51: the target distribution r + gamma^k z projected back onto the fixed support."""

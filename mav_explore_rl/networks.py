@@ -6,7 +6,8 @@ The torso sees the 128 x 128 window max-pooled by `pool` (a max keeps one-cell w
 the 2-core CPU (in one process, while other jobs shared the cores, so read them as ratios), a batch-32 update
 (three forward passes and one backward) took 36 ms with the Nature-DQN stack on 8 x 64 x 64 (pool 2) and 20 ms
 with the lean stack on 8 x 32 x 32 (pool 4, hidden 128): the default, since throughput decides how much a
-2-core machine can learn; a greedy batch-1 decision takes about 0.75 ms. Inputs pooled to less than 32 cells
+2-core machine can learn. Pooling the replay's packed frames instead of the network's input, and pooling rows
+before columns, brought that update to 9 ms on an idle machine; a greedy batch-1 decision takes about 0.7 ms. Inputs pooled to less than 32 cells
 get a small two-layer torso (the tiny test environments). With the extended observation the head also sees the
 last action (one-hot) and whether it was refused.
 """
@@ -54,13 +55,16 @@ class NoisyLinear(nn.Module):
 
 
 def max_pool(images: torch.Tensor, k: int) -> torch.Tensor:
-    """k x k max-pooling of uint8 images as a maximum of strided views: ~20x faster on the CPU than torch's
-    reductions over a reshaped view, or than pooling after a conversion to float."""
-    pooled = images[:, :, 0::k, 0::k]
-    for i in range(k):
-        for j in range(k):
-            if i or j:
-                pooled = torch.maximum(pooled, images[:, :, i::k, j::k])
+    """k x k max-pooling of uint8 images as maxima of strided views, rows first (each step then reads k times
+    less): 0.5 ms for a batch of 32 x 8 x 128 x 128 on the 2-core CPU, against 2.1 ms for the 16 maxima of
+    k x k strided views, 3.1 ms for torch's amax over a reshaped view and 4.0 ms for max_pool2d after a
+    conversion to float."""
+    rows = images[:, :, 0::k]
+    for i in range(1, k):
+        rows = torch.maximum(rows, images[:, :, i::k])
+    pooled = rows[..., 0::k]
+    for j in range(1, k):
+        pooled = torch.maximum(pooled, rows[..., j::k])
     return pooled
 
 
@@ -81,7 +85,7 @@ class QNetwork(nn.Module):
         super().__init__()
         if size % pool:
             raise ValueError(f"the window of {size} cells does not pool by {pool}")
-        self.pool, self.atoms, self.dueling, self.extras = pool, atoms, dueling, extras
+        self.size, self.pool, self.atoms, self.dueling, self.extras = size, pool, atoms, dueling, extras
         self.torso = _torso(channels, size // pool)
         with torch.no_grad():
             features = self.torso(torch.zeros(1, channels, size // pool, size // pool)).shape[1]
@@ -94,9 +98,10 @@ class QNetwork(nn.Module):
 
     def forward(self, images: torch.Tensor, last_actions: torch.Tensor | None = None,
                 collisions: torch.Tensor | None = None) -> torch.Tensor:
-        """images (B, C, H, W) uint8 0/255 -> (B, 4) Q-values, or (B, 4, atoms) logits with C51."""
+        """images (B, C, H, W) uint8 0/255 -> (B, 4) Q-values, or (B, 4, atoms) logits with C51. Images of the
+        window's size are pooled here; replay batches come already pooled (ReplayBuffer.sample)."""
         batch = images.shape[0]
-        if self.pool > 1:
+        if self.pool > 1 and images.shape[-1] == self.size:
             images = max_pool(images, self.pool)
         features = self.torso(images.float() * (1.0 / 255.0))
         if self.extras:

@@ -240,21 +240,8 @@ class StreamTrainer:
         before = self.learner.steps
         self.learner.steps += self.feeder.feed(actor_id, sequence, records)
         updates_before = self.learner.updates
-        self._learn(before)
+        self.losses.extend(self.learner.learn(self.replay, before))
         return self.learner.updates // self.publish_every != updates_before // self.publish_every
-
-    def _learn(self, before: int) -> None:
-        learner, c = self.learner, self.config
-        if learner.steps < c.learning_starts or len(self.replay) < min(c.learning_starts, c.buffer_size) \
-                or len(self.replay) == 0:
-            return
-        for _ in range(learner.steps // c.train_freq - before // c.train_freq):
-            batch = self.replay.sample(c.batch_size, learner.rng, beta=learner.beta())
-            result = learner.update(batch)
-            self.replay.update_priorities(batch.indices, result["td_errors"])
-            self.losses.append(result["loss"])
-        if before // c.target_update != learner.steps // c.target_update:
-            learner.sync_target()
 
     def weights(self) -> tuple[int, bytes]:
         """(the next version, the policy checkpoint as bytes)."""

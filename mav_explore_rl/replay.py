@@ -44,6 +44,7 @@ their pages only as the ring fills).
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -182,6 +183,15 @@ class Batch:
     discounts: np.ndarray           # (B,) float32: gamma ** k, 0 where done
     weights: np.ndarray             # (B,) float32 importance weights, largest 1; all 1 without prioritisation
     indices: np.ndarray             # (B,) int64: for update_priorities
+
+
+@functools.cache
+def _pooling_table(pool: int) -> np.ndarray:
+    """(256, 8 // pool) uint8: for each byte of packed cells (np.packbits order, first cell in the top bit), the
+    maximum of each group of `pool` cells, as 0 or 255."""
+    groups = 8 // pool
+    masks = np.array([((1 << pool) - 1) << (8 - pool * (g + 1)) for g in range(groups)], dtype=np.uint8)
+    return np.where((np.arange(256, dtype=np.uint8)[:, None] & masks) != 0, 255, 0).astype(np.uint8)
 
 
 class ReplayBuffer:
@@ -389,32 +399,53 @@ class ReplayBuffer:
         newest = self._written - 1
         return newest - (newest - slots) % self.slots
 
-    def _states(self, serials: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The stacked observations (oldest frame first) and extras of the states whose newest frames are
-        `serials`, rebuilt by following the previous-frame links."""
+    def _states(self, serials: np.ndarray, pool: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The stacked observations (oldest frame first), max-pooled by `pool`, and extras of the states whose
+        newest frames are `serials`, rebuilt by following the previous-frame links."""
         prev = self._fields["prev"]
         chain = np.empty((len(serials), self.frames), dtype=np.int64)
         chain[:, -1] = serials
         for position in range(self.frames - 2, -1, -1):
             chain[:, position] = prev[chain[:, position + 1] % self.slots]
-        bits = np.unpackbits(self._packed[chain % self.slots], axis=-1, count=self._frame_size)
-        np.negative(bits, out=bits)   # 1 -> 255 in uint8: one pass, cheaper than multiplying
-        observations = bits.reshape((len(serials), self.frames * self.frame_shape[0]) + self.frame_shape[1:])
+        packed = self._packed[chain % self.slots]
+        if pool == 1:
+            frames = np.unpackbits(packed, axis=-1, count=self._frame_size)
+            np.negative(frames, out=frames)   # 1 -> 255 in uint8: one pass, cheaper than multiplying
+            shape = self.frame_shape
+        else:
+            frames, shape = self._pooled(packed, pool)
+        observations = frames.reshape((len(serials), self.frames * shape[0]) + tuple(shape[1:]))
         slots = serials % self.slots
         return (observations, self._fields["last_action"][slots].astype(np.int64),
                 self._fields["collision"][slots].copy())
 
-    def sample(self, batch_size: int, rng: np.random.Generator, beta: float = 1.0) -> Batch:
+    def _pooled(self, packed: np.ndarray, pool: int) -> tuple[np.ndarray, tuple[int, int, int]]:
+        """k x k max-pooling without unpacking first: OR of k packed rows, then one table lookup turns each byte
+        (8 cells of a row) into 8 / k pooled cells of 0 or 255. Seven times faster than unpacking and pooling
+        the unpacked cells, which made up a third of a training update on the 2-core CPU."""
+        channels, height, width = self.frame_shape
+        if len(self.frame_shape) != 3 or width % 8 or 8 % pool or height % pool:
+            raise ValueError(f"frames of shape {self.frame_shape} cannot be pooled by {pool} in packed form (pool "
+                             f"must divide 8 and the height, and rows must be whole bytes)")
+        rows = packed.reshape(packed.shape[:-1] + (channels, height // pool, pool, width // 8))
+        ored = rows[..., 0, :]
+        for i in range(1, pool):
+            ored = ored | rows[..., i, :]
+        # np.take, not table[ored]: fancy indexing a 2-D table is ten times slower here
+        return np.take(_pooling_table(pool), ored, axis=0), (channels, height // pool, width // pool)
+
+    def sample(self, batch_size: int, rng: np.random.Generator, beta: float = 1.0, pool: int = 1) -> Batch:
         """`batch_size` transitions, drawn with probability proportional to their priorities (uniformly
-        without prioritisation), stratified over the total."""
+        without prioritisation), stratified over the total; observations max-pooled by `pool` (the network's
+        input downsampling, done here on the packed frames where it is cheapest)."""
         sampleable = len(self)
         if sampleable == 0:
             raise ValueError("no transition can be sampled yet")
         slots = self._tree.sample(batch_size, rng)
         fields = self._fields
         serials = self._serials(slots)
-        observations, last_actions, collisions = self._states(serials)
-        next_observations, next_last_actions, next_collisions = self._states(fields["successor"][slots])
+        observations, last_actions, collisions = self._states(serials, pool)
+        next_observations, next_last_actions, next_collisions = self._states(fields["successor"][slots], pool)
         dones = fields["terminated"][slots].copy()
         discounts = np.where(dones, 0.0, self.gamma ** fields["steps"][slots].astype(np.float64))
         if self.prioritized:

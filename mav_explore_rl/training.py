@@ -70,6 +70,7 @@ class RunConfig:
     checkpoint_every: int = 25_000
     seed: int = 0
     device: str = "cpu"
+    vector: str = "sync"  # environments stepped in this process, or "async": one worker process each
     save_replay: bool = False
     progress: bool = True
 
@@ -148,7 +149,8 @@ class Trainer:
                 raise ValueError(f"cannot resume from '{path}': {exc}") from exc
             learner_config = LearnerConfig(**state["learner"]["config"])
             run = dataclasses.replace(RunConfig(**{**state["run"], "eval_worlds": tuple(state["run"]["eval_worlds"])}),
-                                      steps=run.steps, progress=run.progress, device=run.device)
+                                      steps=run.steps, progress=run.progress, device=run.device,
+                                      vector=run.vector)
         self.run_config = run if run.eval_worlds else dataclasses.replace(run, eval_worlds=default_eval_worlds(run.world))
         self.config = learner_config
         device = "cuda" if run.device == "auto" and torch.cuda.is_available() else \
@@ -198,10 +200,11 @@ class Trainer:
     # ------------------------------------------------------------------------------------------- training
     def run(self) -> dict:
         run, learner, c = self.run_config, self.learner, self.config
-        envs = gym.vector.AsyncVectorEnv(
-            [partial(_make_env, run.world) for _ in range(run.envs)],
-            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP) if run.envs > 1 else gym.vector.SyncVectorEnv(
-            [partial(_make_env, run.world)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        # In-process environments by default: with 2 cores the learner's two torch threads and the workers fight
+        # for them (thesis preset, 2 environments: ~290 steps/s async against ~400 in process).
+        vector_env = gym.vector.AsyncVectorEnv if run.vector == "async" else gym.vector.SyncVectorEnv
+        envs = vector_env([partial(_make_env, run.world) for _ in range(run.envs)],
+                          autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         observations, infos = envs.reset(seed=run.seed + learner.steps)
         for i, frame in enumerate(newest_frames(observations)):
             self.replay.start_episode(i, frame)
@@ -263,19 +266,11 @@ class Trainer:
         return every > 0 and before // every != self.learner.steps // every
 
     def _learn(self, before: int) -> None:
-        learner, c = self.learner, self.config
-        if learner.steps < c.learning_starts or len(self.replay) < min(c.learning_starts, c.buffer_size):
-            return
-        updates = learner.steps // c.train_freq - before // c.train_freq
-        for _ in range(updates):
-            batch = self.replay.sample(c.batch_size, learner.rng, beta=learner.beta())
-            result = learner.update(batch)
-            self.replay.update_priorities(batch.indices, result["td_errors"])
-            self.losses.append(result["loss"])
-            if learner.updates % 100 == 0:
-                self.writer().add_scalar("train/loss", result["loss"], learner.steps)
-        if self._crossed(before, c.target_update):
-            learner.sync_target()
+        updates_before = self.learner.updates
+        for k, loss in enumerate(self.learner.learn(self.replay, before), start=updates_before + 1):
+            self.losses.append(loss)
+            if k % 100 == 0:
+                self.writer().add_scalar("train/loss", loss, self.learner.steps)
 
     def _episode_done(self, episode_return: float, coverage: float) -> None:
         self.episodes += 1
