@@ -42,7 +42,7 @@ $(VENV)/.msgs-stamp: $(VENV)/.deps-stamp $(MSG_SOURCES)
 	touch $@
 
 PACKAGE_SOURCES := setup.py setup.cfg package.xml $(wildcard config/*.yaml) \
-                   $(shell find mav_explore_ros mav_explore_mapper mav_explore_rl mav_explore_bag mav_explore_cli -name '*.py') \
+                   $(shell find mav_explore_ros mav_explore_mapper mav_explore_rl mav_explore_planning mav_explore_bag mav_explore_cli -name '*.py') \
                    $(wildcard mav_explore_rl/models/*.pt) $(wildcard mav_explore_rl/models/*.json)
 
 # Installed like colcon installs it: console scripts in .venv/bin, package.xml, config and the ament index marker

@@ -8,7 +8,8 @@ PACKAGE = "mav_explore"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(include=["mav_explore_ros*", "mav_explore_mapper*", "mav_explore_rl*", "mav_explore_bag*", "mav_explore_cli*"]),
+    packages=find_packages(include=["mav_explore_ros*", "mav_explore_mapper*", "mav_explore_rl*", "mav_explore_planning*",
+                                    "mav_explore_bag*", "mav_explore_cli*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

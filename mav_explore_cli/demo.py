@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-# The shared maps lie beside the repository; the demo runs from the repository root (as `make demo` does).
-DEFAULT_MAP = (Path.cwd().parent / "shared" / "maps" / "navigation_tutorials" / "willow-full.yaml").resolve()
+from mav_explore_planning.evaluation import SHARED_MAPS
+
+DEFAULT_MAP = SHARED_MAPS / "navigation_tutorials" / "willow-full.yaml"
 
 
 def add_parser(commands) -> None:

@@ -32,6 +32,7 @@ from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, FrameStack, obs
 from mav_explore_rl.replay import ReplayBuffer
 
 FORMAT = "mav_explore_dqn/1"  # what training.policy_checkpoint writes
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "dqn.pt"  # the shipped policy (see README)
 RUNNING, TERMINATED, TRUNCATED = 0, 1, 2  # TransitionBatch endings
 EPISODE_START = -1  # the action of a record that is an episode's first frame
 ACTIONS = len(ACTION_NAMES)

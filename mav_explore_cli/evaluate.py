@@ -1,0 +1,118 @@
+"""`mav-explore evaluate`: whole exploration missions of one agent (with or without a global planner) on seeded
+worlds and real maps, in-process on the simulated mapper, written as JSON:
+
+  {"agent": "frontier", "global_planner": "none", "model": null, "max_steps": 3000,
+   "episodes": [{"world", "seed", "coverage" (after every step, the start included, in [0, 1], never decreasing),
+                 "final_coverage", "steps_to_90" (null if never), "distance_m", "collisions", "planner_calls",
+                 "decision_ms_p50", "steps", "end_reason"}],
+   "summary": {"mean_final_coverage", "median_steps_to_90", "reached_90", "collisions_per_100_steps",
+               "decision_ms_p50"}}
+
+Coverage is the observed share of the free space observable from where the robot can go. `--plots DIR` draws
+the coverage curves of every agent evaluated into DIR so far on the same axes (one PNG per world; the runs are
+kept in DIR/curves.json) and a trajectory over the map per episode. `--suite default`: seeded primitives and
+rooms worlds and every map in ../shared/maps. Every world is loaded before the first episode: a spec that
+cannot be loaded fails at once, naming it.
+"""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from tqdm import tqdm
+
+
+def add_parser(commands) -> None:
+    parser = commands.add_parser("evaluate", help="run exploration missions and measure coverage",
+                                 description=__doc__)
+    parser.add_argument("--agent", choices=("random", "frontier", "dqn"), required=True)
+    parser.add_argument("--model", type=Path, help="the dqn agent's model.pt (default: the shipped model)")
+    parser.add_argument("--global-planner", choices=("none", "best-position", "frontier"), default="none")
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--worlds", nargs="+", metavar="SPEC", help="world specs: primitives:seed=7, map:PATH.yaml")
+    where.add_argument("--suite", choices=("default",))
+    parser.add_argument("--maps", type=Path, help="the folder of the suite's maps (default: ../shared/maps)")
+    parser.add_argument("--episodes", type=int, default=1, help="episodes per world (spawn seeds seed, seed+1, ...)")
+    parser.add_argument("--max-steps", type=int, default=3000, help="step budget of a mission")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, required=True, help="where the results go")
+    parser.add_argument("--plots", type=Path, metavar="DIR", help="coverage curves and trajectories (PNG)")
+    parser.set_defaults(run=run)
+
+
+def label(agent: str, planner: str) -> str:
+    return agent if planner == "none" else f"{agent} + {planner}"
+
+
+def run(args) -> int:
+    from mav_explore_mapper.config import MapperConfig
+    from mav_explore_mapper.worlds import WorldSpecError
+    from mav_explore_planning import evaluation
+    from mav_explore_planning.mission import MissionConfig
+    if args.episodes < 1 or args.max_steps < 1:
+        print("mav-explore evaluate: --episodes and --max-steps must be >= 1")
+        return 2
+    model = args.model
+    if args.agent == "dqn" and model is None:
+        from mav_explore_rl.policy import DEFAULT_MODEL
+        model = DEFAULT_MODEL
+    specs = args.worlds or evaluation.default_suite(args.maps or evaluation.SHARED_MAPS)
+    config = MapperConfig()
+    try:
+        worlds = evaluation.load_worlds(specs, config.resolution)
+    except (WorldSpecError, ValueError, OSError) as exc:
+        print(f"mav-explore evaluate: {exc}")
+        return 2
+    mission = MissionConfig(max_steps=args.max_steps)
+    episodes, paths = [], []
+    runs = [(spec, args.seed + k) for spec in specs for k in range(args.episodes)]
+    bar = tqdm(runs, unit="episode", desc=f"evaluate {label(args.agent, args.global_planner)}", dynamic_ncols=True)
+    for spec, seed in bar:
+        bar.set_postfix_str(spec if len(spec) < 40 else "..." + spec[-37:])
+        entry, path, known = evaluation.run_episode(worlds[spec], args.agent, args.global_planner, seed, mission,
+                                                    model, config)
+        episodes.append(entry)
+        paths.append((path, known))
+    result = {"agent": args.agent, "global_planner": args.global_planner, "model": str(model) if model else None,
+              "max_steps": args.max_steps, "episodes": episodes, "summary": evaluation.summary(episodes)}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(result) + "\n")
+    if args.plots:
+        draw(args.plots, result, worlds, paths)
+    print(json.dumps({"agent": label(args.agent, args.global_planner), **result["summary"], "json": str(args.json)},
+                     indent=2))
+    return 0
+
+
+def world_name(spec: str) -> str:
+    """A short name: 'rooms:seed=3' as it is, a map by its folder and file ('nav2_bringup/warehouse')."""
+    if spec.startswith("map:"):
+        path = Path(spec[4:])
+        return f"{path.parent.name}/{path.stem}"
+    return spec
+
+
+def draw(folder: Path, result: dict, worlds: dict, paths: list) -> None:
+    """Coverage curves of every agent evaluated into `folder` so far (curves.json keeps them), and one
+    trajectory per episode of this run over its final known map."""
+    import numpy as np
+
+    from mav_explore_cli import plots
+    folder.mkdir(parents=True, exist_ok=True)
+    store = folder / "curves.json"
+    curves = json.loads(store.read_text()) if store.exists() else {}
+    name = label(result["agent"], result["global_planner"])
+    for entry in result["episodes"]:
+        curves.setdefault(world_name(entry["world"]), {})[f"{name} (seed {entry['seed']})"] = entry["coverage"]
+    store.write_text(json.dumps(curves) + "\n")
+    for world, lines in curves.items():
+        file = re.sub(r"[^A-Za-z0-9]+", "_", world).strip("_")
+        plots.coverage_plot({k: np.array(v) for k, v in sorted(lines.items())}, folder / f"coverage_{file}.png",
+                            title=f"Coverage on {world}")
+    for entry, (path, known) in zip(result["episodes"], paths):
+        file = re.sub(r"[^A-Za-z0-9]+", "_", f"{world_name(entry['world'])}_{name}_{entry['seed']}").strip("_")
+        plots.trajectory_plot(worlds[entry["world"]], known.grid, known.origin, known.resolution, np.array(path),
+                              folder / f"trajectory_{file}.png",
+                              title=f"{name} on {world_name(entry['world'])}: coverage {entry['final_coverage']:.2f} "
+                                    f"after {entry['steps']} steps ({entry['end_reason']})")

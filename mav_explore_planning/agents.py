@@ -1,0 +1,108 @@
+"""Local agents: what decides the next move while no global plan is being followed.
+
+- `random`: a uniformly random move, never the one the mapper just refused.
+- `frontier`: the nearest-frontier baseline (planners.FrontierPlanner) on the same lattice, no learning: it
+  follows its plan and makes a new one when it is used up or a move collided.
+- `dqn`: a trained policy (a model.pt of `mav-explore train`), greedy, 0.5 m moves, the refused move masked;
+  through the policy server's own code (mav_explore_rl.policy.PolicyServer), so in-process decisions are the
+  ones policy_server_node would give.
+
+Each agent sees every step's StepOutput (`observe`) and is asked for a move (`act`); `act` returns None when
+it has no move left to make, with the reason in `stopped`.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mav_explore_mapper.commands import StepOutput
+from mav_explore_planning.lattice import Move
+from mav_explore_planning.planners import FrontierPlanner
+
+AGENTS = ("random", "frontier", "dqn")
+DQN_MOVE_M = 0.5
+
+
+class RandomAgent:
+    name = "random"
+
+    def __init__(self, seed: int = 0):
+        self.rng = np.random.default_rng(seed)
+        self.stopped = ""
+
+    def observe(self, output: StepOutput, move: Move | None) -> None:
+        self._refused = move.action if move is not None and output.collision else -1
+
+    def act(self, known_map, position) -> Move:
+        return Move(int(self.rng.choice([a for a in range(4) if a != self._refused])), DQN_MOVE_M)
+
+
+class FrontierAgent:
+    name = "frontier"
+
+    def __init__(self, planner: FrontierPlanner):
+        self.planner = planner
+        self.plan = None
+        self.stopped = ""
+        self.planner_calls = 0
+
+    def observe(self, output: StepOutput, move: Move | None) -> None:
+        self._collided = bool(output.collision) and move is not None
+
+    def act(self, known_map, position) -> Move | None:
+        """`known_map()` gives the KnownMap (fetched only when a plan is made)."""
+        if self.plan is not None and self._collided:
+            self.planner.collided(self._from, self._last.action)
+            self.plan = None
+        if self.plan is not None and not self.plan.moves:
+            self.planner.arrived(known_map(), self.plan, position)
+            self.plan = None
+        if self.plan is None:
+            self.planner_calls += 1
+            self.plan, self.stopped = self.planner.plan(known_map(), position)
+            if self.plan is None:
+                return None
+        self._from, self._last = np.array(position[:2]), self.plan.moves.pop(0)
+        return self._last
+
+
+class DQNAgent:
+    name = "dqn"
+
+    def __init__(self, model: Path, wall_threshold: float | None = None):
+        from mav_explore_rl.policy import PolicyError, PolicyServer, load_policy
+        policy = load_policy(Path(model))
+        channels, size = policy.shape
+        kwargs = {} if wall_threshold is None else {"wall_threshold": wall_threshold}
+        self.server = PolicyServer(frames=channels // 2, size=size, **kwargs)
+        self.server.accept(policy)
+        self._error = PolicyError
+        self.stopped = ""
+        self._last_action, self._collision = -1, False
+
+    def observe(self, output: StepOutput, move: Move | None) -> None:
+        self._last_action = -1 if move is None else move.action
+        self._collision = bool(output.collision) and move is not None
+        size = output.esdf.shape[0]
+        self._observation = self.server.observe(0, output.esdf, output.occupancy, size, size, output.max_distance,
+                                                self._last_action, self._collision)
+
+    def act(self, known_map, position) -> Move:
+        answer = self.server.act(self._observation, self._last_action, self._collision)
+        if answer.error:
+            raise self._error(answer.error)
+        return Move(answer.action, DQN_MOVE_M)
+
+
+def make_agent(name: str, needed_clearance: float, model: Path | None = None, seed: int = 0):
+    if name == "random":
+        return RandomAgent(seed)
+    if name == "frontier":
+        return FrontierAgent(FrontierPlanner(needed_clearance))
+    if name == "dqn":
+        if model is None:
+            raise ValueError("the dqn agent needs a model (a model.pt of mav-explore train)")
+        return DQNAgent(model)
+    raise ValueError(f"unknown agent '{name}' ({', '.join(AGENTS)})")
+

@@ -1,0 +1,75 @@
+"""Evaluation of exploration agents: whole missions on seeded worlds and real maps, in-process on the simulated
+mapper, summarised as `mav-explore evaluate` writes them (see mav_explore_cli/evaluate.py for the JSON schema).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.simulation import SimulatedMapper
+from mav_explore_mapper.worlds import World, make_world
+from mav_explore_planning.agents import make_agent
+from mav_explore_planning.mission import Mission, MissionConfig, SimulatedIO
+from mav_explore_planning.planners import KnownMap, make_planner
+
+# The shared maps lie beside the repository; commands run from the repository root (as the Makefile does).
+SHARED_MAPS = (Path.cwd().parent / "shared" / "maps").resolve()
+SUITE_SEED_BASE = 2**41  # generated suite worlds: never trained on (training < 2**31, evaluation 2**40 + k)
+
+
+def default_suite(maps: Path = SHARED_MAPS) -> list[str]:
+    """Seeded primitives and rooms worlds, then every map_server YAML under `maps`."""
+    generated = [f"{kind}:seed={SUITE_SEED_BASE + k}" for kind in ("primitives", "rooms") for k in range(2)]
+    return generated + [f"map:{path}" for path in sorted(Path(maps).glob("*/*.yaml"))]
+
+
+def load_worlds(specs: list[str], resolution: float) -> dict[str, World]:
+    """Every world of the specs, built before any episode runs: a spec that cannot be loaded fails first."""
+    return {spec: make_world(spec, resolution) for spec in specs}
+
+
+def planning_clearance(config: MapperConfig) -> float:
+    """What plans keep from known obstacles: the robot's radius (known walls are thicker than true ones, and the
+    mapper checks radius + margin against the true world; see lattice.py)."""
+    return config.robot_radius
+
+
+def steps_to(coverage: list[float], level: float) -> int | None:
+    reached = np.nonzero(np.asarray(coverage) >= level)[0]
+    return int(reached[0]) if reached.size else None
+
+
+def run_episode(world: World, agent_name: str, planner_name: str, seed: int, mission: MissionConfig,
+                model: Path | None = None, mapper_config: MapperConfig | None = None) -> tuple[dict, list, KnownMap]:
+    """(the episode's entry of the evaluation JSON, the robot's path, the known map at the end) of one mission
+    from a seeded spawn."""
+    config = mapper_config or MapperConfig()
+    needed = planning_clearance(config)
+    mapper = SimulatedMapper(config)
+    first = mapper.reset(seed=seed, world=world)
+    agent = make_agent(agent_name, needed, model, seed)
+    run = Mission(SimulatedIO(mapper), agent, make_planner(planner_name, needed), mission, first, needed)
+    result = run.run()
+    planner_calls = result.planner_calls + getattr(agent, "planner_calls", 0)
+    entry = {"world": world.spec, "seed": seed, "coverage": [round(float(c), 5) for c in result.coverage],
+             "final_coverage": round(float(result.coverage[-1]), 5), "steps_to_90": steps_to(result.coverage, 0.9),
+             "distance_m": round(result.distance_m, 2), "collisions": result.collisions,
+             "planner_calls": planner_calls,
+             "decision_ms_p50": round(float(np.median(result.decision_ms)), 3) if result.decision_ms else None,
+             # the frontier agent plans now and then and follows its plan in between: its mean tells its cost
+             "decision_ms_mean": round(float(np.mean(result.decision_ms)), 3) if result.decision_ms else None,
+             "steps": result.steps, "end_reason": result.end_reason}
+    return entry, result.path, run.io.known_map()
+
+
+def summary(episodes: list[dict]) -> dict:
+    steps_to_90 = [e["steps_to_90"] for e in episodes if e["steps_to_90"] is not None]
+    steps = sum(e["steps"] for e in episodes)
+    decisions = [e["decision_ms_p50"] for e in episodes if e["decision_ms_p50"] is not None]
+    return {"mean_final_coverage": round(float(np.mean([e["final_coverage"] for e in episodes])), 4),
+            "median_steps_to_90": float(np.median(steps_to_90)) if steps_to_90 else None,
+            "reached_90": f"{len(steps_to_90)}/{len(episodes)}",
+            "collisions_per_100_steps": round(100.0 * sum(e["collisions"] for e in episodes) / max(steps, 1), 3),
+            "decision_ms_p50": round(float(np.median(decisions)), 3) if decisions else None}

@@ -1,0 +1,238 @@
+"""Plans on the lattice of the moves the robot can make: nodes `spacing` apart along x and y, anchored at the
+robot, an edge wherever a straight move between two neighbours is safe on the known map.
+
+Why a lattice: paths planned on 0.2 m cells cannot be followed by 0.5 m moves (the robot oscillates), and a
+lattice of 0.5 m moves anchored at the spawn misses passages whose centre it does not cross. This lattice is
+0.1 m (the contract's `magnitude` makes the short moves that line the robot up with a passage) and a plan merges
+up to five edges in the same direction into one 0.5 m move. Walls are seen about a voxel thicker than they are
+(noise, discretisation), so a 1.2 m door may be known as a 0.8 m one, through which a robot needing 0.3 m on each
+side passes only within 0.1 m of its centre line: a 0.25 m lattice missed such doors.
+
+Safety on the known map: every point of a move (checked every 5 cm) lies in a FREE voxel and keeps the needed
+clearance (the planners ask for the robot's radius: the known walls are thicker than the true ones, against
+which the mapper checks radius + margin) from OCCUPIED voxels (isolated ones excepted, see clearance_field),
+bilinear in a distance field at half-voxel cells (so the clearance at the centre of a passage of whole voxels is
+sampled, not interpolated away), with the test the simulated mapper applies to the true world. Unknown voxels do
+not count as obstacles for the clearance: right after a scan the robot's own surroundings are mostly unknown (the
+camera looks ahead), and a planner that fears them cannot leave its start. What an unknown voxel hid shows as a
+collision: that move is blacklisted.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numba import njit
+
+from mav_explore_mapper.cells import FREE, OCCUPIED
+from mav_explore_mapper.commands import ACTION_DIRECTIONS
+from mav_explore_mapper.raycast import path_clearance
+
+SPACING_M = 0.1
+SAMPLE_EVERY_M = 0.05
+ESCAPE_M = 1.0
+# Lattice steps of each action (rows = +y, columns = +x), in the order of mav_explore_mapper.commands.
+STEP_ROWS = np.array([1, -1, 0, 0])
+STEP_COLS = np.array([0, 0, 1, -1])
+REVERSE = (1, 0, 3, 2)
+
+
+def clearance_field(known: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """(distance from each half-voxel cell centre to the nearest obstacle cell's edge in metres, whether the cell
+    may be flown through, the cell size). The grid's edge counts as an obstacle.
+
+    An occupied voxel without an occupied neighbour (of 8) is taken for a spurious return of the noisy sensor
+    (about 1 % of the rays, and a door seen only a few times keeps them) and flown through: walls and obstacles
+    are seen as more than one voxel. A real one shows as a collision, and that move is blacklisted."""
+    fine = resolution / 2.0
+    occupied = (known == OCCUPIED).astype(np.uint8)
+    neighbours = cv2.boxFilter(occupied, cv2.CV_16U, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    obstacle = (occupied == 1) & (neighbours > 1)
+    passable = (known == FREE) | ((occupied == 1) & ~obstacle)
+
+    def split(mask: np.ndarray) -> np.ndarray:
+        return np.repeat(np.repeat(mask, 2, axis=0), 2, axis=1)
+    clear = np.zeros((known.shape[0] * 2 + 2, known.shape[1] * 2 + 2), dtype=np.uint8)  # an obstacle rim
+    clear[1:-1, 1:-1] = split(~obstacle)
+    distance = cv2.distanceTransform(clear, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    return distance.astype(np.float64) * fine, np.ascontiguousarray(split(passable)), fine
+
+
+@njit(cache=True)
+def _safe(clearance, free, cell, x0, y0, x1, y1, samples, needed):
+    """Whether every sample of the straight move lies in a free cell with `needed` clearance."""
+    rows, cols = free.shape
+    for k in range(samples):
+        s = k / (samples - 1) if samples > 1 else 0.0
+        x, y = x0 + s * (x1 - x0), y0 + s * (y1 - y0)
+        c, r = int(math.floor(x / cell)), int(math.floor(y / cell))
+        if r < 0 or c < 0 or r >= rows or c >= cols or not free[r, c]:
+            return False
+    return path_clearance(clearance, cell, x0, y0, x1, y1, samples) >= needed
+
+
+@njit(cache=True)
+def _move_allowed(clearance, free, cell, x, y, a, spacing, needed, samples, escape):
+    """Whether the lattice move from (x, y) in direction `a` is safe; within the escape window (escape True) a
+    node without the clearance may also be left by a move that stays in free cells, touches no obstacle and
+    gains clearance."""
+    dx, dy = (0.0, 0.0, 1.0, -1.0), (1.0, -1.0, 0.0, 0.0)
+    ex, ey = x + dx[a] * spacing, y + dy[a] * spacing
+    if _safe(clearance, free, cell, x, y, ex, ey, samples, needed):
+        return True
+    if not escape:
+        return False
+    here = path_clearance(clearance, cell, x, y, x, y, 1)
+    return here < needed and path_clearance(clearance, cell, ex, ey, ex, ey, 1) > here and \
+        _safe(clearance, free, cell, x, y, ex, ey, samples, 1e-6)
+
+
+@njit(cache=True)
+def _search(clearance, free, cell, ax, ay, spacing, i0, j0, rows, cols, needed, samples, escape_nodes, blocked,
+            goals, steps, entered_by):
+    """Breadth-first from node (i0, j0), testing each move as it is reached, until the first goal node other
+    than the start (its flat index) or the end of the reachable lattice (-1). Fills `steps` (-1: not reached)
+    and `entered_by` (the action entering a node on a shortest path)."""
+    queue = np.empty(rows * cols, dtype=np.int64)
+    di, dj = (1, -1, 0, 0), (0, 0, 1, -1)
+    steps[i0, j0] = 0
+    queue[0] = i0 * cols + j0
+    head, tail = 0, 1
+    while head < tail:
+        node = queue[head]
+        head += 1
+        i, j = node // cols, node % cols
+        if goals[i, j] and steps[i, j] > 0:
+            return node
+        x, y = ax + (j - j0) * spacing, ay + (i - i0) * spacing
+        escape = abs(i - i0) <= escape_nodes and abs(j - j0) <= escape_nodes
+        for a in range(4):
+            ni, nj = i + di[a], j + dj[a]
+            if ni < 0 or nj < 0 or ni >= rows or nj >= cols or steps[ni, nj] >= 0 or blocked[a, i, j]:
+                continue
+            if _move_allowed(clearance, free, cell, x, y, a, spacing, needed, samples, escape):
+                steps[ni, nj] = steps[i, j] + 1
+                entered_by[ni, nj] = a
+                queue[tail] = ni * cols + nj
+                tail += 1
+    return -1
+
+
+@dataclass(frozen=True)
+class Move:
+    action: int
+    length: float  # metres
+
+
+class MoveLattice:
+    """The lattice over the known free space around the robot. Moves are tested as a search reaches them, and
+    a search stops at its first goal: the nearest frontier is usually close, and the cost of a plan then grows
+    with the distance to it, not with the size of the map."""
+
+    def __init__(self, known: np.ndarray, origin: tuple[float, float], resolution: float,
+                 position: tuple[float, float], needed_clearance: float, spacing: float = SPACING_M,
+                 blocked_moves: list[tuple[float, float, int]] = ()):
+        """`position` (world frame) anchors the lattice; `blocked_moves` are (x, y, action) moves that collided,
+        kept out of the lattice."""
+        self.origin = np.asarray(origin, dtype=np.float64)
+        self.spacing = spacing
+        self.needed = needed_clearance
+        self.anchor = np.asarray(position, dtype=np.float64) - self.origin  # relative to the map's corner
+        self._clearance, self._free, self._cell = clearance_field(known, resolution)
+        rows_free, cols_free = np.nonzero(known == FREE)
+        if rows_free.size == 0:
+            raise ValueError("the known map has no free voxel to plan on")
+        low = np.array([cols_free.min(), rows_free.min()]) * resolution
+        high = (np.array([cols_free.max(), rows_free.max()]) + 1) * resolution
+        before = np.maximum(np.floor((self.anchor - low) / spacing).astype(int), 0)  # nodes left of / below
+        cols, rows = before + 1 + np.maximum(np.floor((high - self.anchor) / spacing).astype(int), 0)
+        self.start = (int(before[1]), int(before[0]))
+        self.steps = np.full((int(rows), int(cols)), -1, dtype=np.int32)
+        self.entered_by = np.full((int(rows), int(cols)), -1, dtype=np.int8)
+        self._blocked = np.zeros((4, int(rows), int(cols)), dtype=np.bool_)
+        for x, y, action in blocked_moves:
+            i, j = self.node_at((x, y))
+            if 0 <= i < rows and 0 <= j < cols and np.hypot(*(self.position((i, j)) - (x, y))) < spacing / 2:
+                self._blocked[action, i, j] = True
+                ni, nj = i + STEP_ROWS[action], j + STEP_COLS[action]
+                if 0 <= ni < rows and 0 <= nj < cols:
+                    self._blocked[REVERSE[action], ni, nj] = True
+
+    def search(self, goals: np.ndarray) -> tuple[int, int] | None:
+        """The goal node (a (rows, cols) mask) fewest moves away, other than the robot's own, or None when none
+        is reachable. Afterwards `steps` holds the move counts of the nodes searched (-1: not reached)."""
+        self.steps.fill(-1)
+        self.entered_by.fill(-1)
+        rows, cols = self.shape
+        # Near the robot (ESCAPE_M) a node without the clearance may still be left by a move through known free
+        # space that touches no obstacle and gains clearance: the true world accepted the robot where it is, and
+        # a spurious return of the noisy sensor, or a wall seen thicker than it is, would otherwise trap it. One
+        # that does collide is blacklisted (blocked_moves).
+        found = _search(self._clearance, self._free, self._cell, self.anchor[0], self.anchor[1], self.spacing,
+                        self.start[0], self.start[1], rows, cols, self.needed,
+                        max(2, int(math.ceil(self.spacing / SAMPLE_EVERY_M)) + 1), int(round(ESCAPE_M / self.spacing)),
+                        self._blocked, np.ascontiguousarray(goals, dtype=np.bool_), self.steps, self.entered_by)
+        return None if found < 0 else (int(found // cols), int(found % cols))
+
+    def search_point(self, point) -> tuple[int, int] | None:
+        """The node nearest to a world point, if reachable and not the robot's own."""
+        node = self.node_at(point)
+        goals = np.zeros(self.shape, dtype=bool)
+        if not (0 <= node[0] < self.shape[0] and 0 <= node[1] < self.shape[1]):
+            return None
+        goals[node] = True
+        return self.search(goals)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.steps.shape
+
+    def positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """World x and y of every node, as (rows, cols) arrays."""
+        rows, cols = self.shape
+        xs = self.origin[0] + self.anchor[0] + (np.arange(cols) - self.start[1]) * self.spacing
+        ys = self.origin[1] + self.anchor[1] + (np.arange(rows) - self.start[0]) * self.spacing
+        return np.broadcast_to(xs, (rows, cols)), np.broadcast_to(ys[:, None], (rows, cols))
+
+    def position(self, node: tuple[int, int]) -> np.ndarray:
+        i, j = node
+        return self.origin + self.anchor + np.array([j - self.start[1], i - self.start[0]]) * self.spacing
+
+    def node_at(self, point: tuple[float, float]) -> tuple[int, int]:
+        """The node nearest to a world point (possibly outside the lattice)."""
+        rel = (np.asarray(point, dtype=np.float64) - self.origin - self.anchor) / self.spacing
+        return int(round(rel[1])) + self.start[0], int(round(rel[0])) + self.start[1]
+
+    def reachable(self, node: tuple[int, int]) -> bool:
+        """Reached by the last search."""
+        i, j = node
+        return 0 <= i < self.shape[0] and 0 <= j < self.shape[1] and self.steps[i, j] >= 0
+
+    def moves_to(self, node: tuple[int, int], merge_m: float = 0.5) -> list[Move]:
+        """The moves of a shortest path from the robot to a node the last search reached, same-direction lattice steps merged
+        into moves of at most `merge_m`."""
+        if not self.reachable(node):
+            raise ValueError(f"node {node} is not reachable")
+        actions = []
+        i, j = node
+        while (i, j) != self.start:
+            a = int(self.entered_by[i, j])
+            actions.append(a)
+            i, j = i - STEP_ROWS[a], j - STEP_COLS[a]
+        actions.reverse()
+        per_move = max(1, int(round(merge_m / self.spacing)))
+        moves: list[Move] = []
+        k = 0
+        while k < len(actions):
+            run = 1
+            while k + run < len(actions) and actions[k + run] == actions[k] and run < per_move:
+                run += 1
+            moves.append(Move(actions[k], run * self.spacing))
+            k += run
+        return moves
+
+
+def moved(position: tuple[float, float], move: Move) -> np.ndarray:
+    return np.asarray(position, dtype=np.float64) + ACTION_DIRECTIONS[move.action] * move.length

@@ -1,0 +1,182 @@
+"""A whole exploration mission, ROS-free: the local agent moves until it is stuck (no discoveries for
+`stuck_steps` steps in a row, or `stuck_collisions` collisions in a row), then the global planner flies a plan
+on the move lattice and local exploration resumes.
+
+A mission ends when no reachable frontier is left (`no_reachable_frontier`), when only blacklisted ones are
+(`only_blacklisted_frontiers`: not complete, and said so), or at its step or distance budget (`step_budget`,
+`distance_budget`); it never ends as complete while a reachable frontier remains. Without a global planner the
+frontiers are checked every `check_every` steps (a lattice over the whole known map: kept out of the agent's
+decision time). `return_home` flies back to the start at the end; `pause` / `resume` are the caller's: a
+mission only moves when `step` is called.
+
+The mapper is anything with `step(action, magnitude) -> StepOutput` and `known_map() -> KnownMap`: the
+simulated mapper in-process (SimulatedIO), or mapper_node over ROS (explore_node).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mav_explore_mapper.commands import StepOutput
+from mav_explore_mapper.simulation import SimulatedMapper
+from mav_explore_planning.agents import FrontierAgent
+from mav_explore_planning.lattice import Move
+from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, ONLY_BLACKLISTED_FRONTIERS, FrontierPlanner, \
+    KnownMap, Plan
+
+STEP_BUDGET, DISTANCE_BUDGET = "step_budget", "distance_budget"
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    max_steps: int = 2000
+    max_distance_m: float = math.inf
+    stuck_steps: int = 10
+    stuck_collisions: int = 3
+    check_every: int = 25
+    return_home: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("max_steps", "stuck_steps", "stuck_collisions", "check_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"mission setting '{name}' must be >= 1, got {getattr(self, name)}")
+        if not self.max_distance_m > 0:
+            raise ValueError(f"mission setting 'max_distance_m' must be > 0, got {self.max_distance_m}")
+
+
+@dataclass
+class MissionResult:
+    coverage: list[float] = field(default_factory=list)  # after every step, the start included
+    path: list[tuple[float, float]] = field(default_factory=list)
+    decision_ms: list[float] = field(default_factory=list)  # the local agent's decisions
+    distance_m: float = 0.0
+    collisions: int = 0
+    planner_calls: int = 0
+    end_reason: str = ""
+
+    @property
+    def steps(self) -> int:
+        return len(self.coverage) - 1
+
+
+class SimulatedIO:
+    """The in-process simulated mapper as a mission's mapper."""
+
+    def __init__(self, mapper: SimulatedMapper):
+        self.mapper = mapper
+
+    def step(self, action: int, magnitude: float) -> StepOutput:
+        return self.mapper.step(action, magnitude)
+
+    def known_map(self) -> KnownMap:
+        grid, origin = self.mapper.known_map()
+        return KnownMap(grid, origin, self.mapper.config.resolution)
+
+
+class Mission:
+    def __init__(self, io, agent, planner: FrontierPlanner | None, config: MissionConfig, first: StepOutput,
+                 needed_clearance: float):
+        self.io, self.agent, self.planner, self.config = io, agent, planner, config
+        self.checker = planner or FrontierPlanner(needed_clearance)
+        self.result = MissionResult(coverage=[first.coverage], path=[tuple(first.pose[:2])])
+        self.start = np.array(first.pose[:2])
+        self.position = self.start.copy()
+        self.plan: Plan | None = None
+        self.history: list[tuple[float, float, int]] = []
+        self.idle_steps = self.collisions_in_a_row = 0
+        self.agent.observe(first, None)
+
+    @property
+    def done(self) -> bool:
+        return bool(self.result.end_reason) and self.plan is None
+
+    def run(self, on_step=None) -> MissionResult:
+        while not self.done:
+            self.step()
+            if on_step is not None:
+                on_step(self)
+        return self.result
+
+    def step(self) -> None:
+        """One move: from the global plan being followed, else from the local agent."""
+        if self.done:
+            raise RuntimeError(f"the mission has ended ({self.result.end_reason})")
+        if self.plan is None and self.planner is not None and self._stuck():
+            self._plan_globally()
+            if self.done:
+                return
+        if self.plan is not None:
+            move = self.plan.moves.pop(0)
+        else:
+            started = time.perf_counter()
+            move = self.agent.act(self.io.known_map, self.position)
+            self.result.decision_ms.append((time.perf_counter() - started) * 1e3)
+            if move is None:
+                self._end(self.agent.stopped or NO_REACHABLE_FRONTIER)
+                return
+        output = self.io.step(move.action, move.length)
+        self._record(move, output)
+        if self.plan is not None:
+            self._follow_up(move, output)
+        self._check_end()
+
+    # ---------------------------------------------------------------------------------------------- internals
+    def _stuck(self) -> bool:
+        return self.idle_steps >= self.config.stuck_steps or self.collisions_in_a_row >= self.config.stuck_collisions
+
+    def _plan_globally(self) -> None:
+        self.result.planner_calls += 1
+        self.plan, reason = self.planner.plan(self.io.known_map(), self.position, self.history)
+        if self.plan is None:
+            self._end(reason)
+
+    def _record(self, move: Move, output: StepOutput) -> None:
+        before = self.position
+        self.position = np.array(output.pose[:2])
+        self.result.distance_m += float(np.hypot(*(self.position - before)))
+        self.result.collisions += int(output.collision)
+        self.result.coverage.append(output.coverage)
+        self.result.path.append(tuple(self.position))
+        self.history.append((float(self.position[0]), float(self.position[1]), int(output.new_voxels)))
+        self.idle_steps = 0 if output.new_voxels > 0 else self.idle_steps + 1
+        self.collisions_in_a_row = self.collisions_in_a_row + 1 if output.collision else 0
+        self._last_from = before
+        self.agent.observe(output, move)
+
+    def _follow_up(self, move: Move, output: StepOutput) -> None:
+        plan = self.plan
+        if output.collision:
+            self.checker.collided(self._last_from, move.action)
+            self.plan = None
+            if plan.kind != "home":
+                self._plan_globally()
+        elif not plan.moves:
+            self.checker.arrived(self.io.known_map(), plan, self.position)
+            self.plan = None
+            self.idle_steps = self.collisions_in_a_row = 0
+
+    def _check_end(self) -> None:
+        c, r = self.config, self.result
+        if r.end_reason:  # flying home: only the step budget still applies
+            if r.steps >= c.max_steps:
+                self.plan = None
+            return
+        if r.steps >= c.max_steps:
+            self._end(STEP_BUDGET, home=False)
+        elif r.distance_m >= c.max_distance_m:
+            self._end(DISTANCE_BUDGET, home=False)
+        elif self.plan is None and not isinstance(self.agent, FrontierAgent) and r.steps % c.check_every == 0:
+            plan, reason = self.checker.plan(self.io.known_map(), self.position)
+            if plan is None:
+                self._end(reason)
+
+    def _end(self, reason: str, home: bool = True) -> None:
+        self.result.end_reason = reason
+        self.plan = None
+        if home and self.config.return_home and reason in (NO_REACHABLE_FRONTIER, ONLY_BLACKLISTED_FRONTIERS):
+            self.plan = self.checker.plan_to(self.io.known_map(), self.position, self.start, "home")
+            if self.plan is not None and not self.plan.moves:
+                self.plan = None

@@ -1,0 +1,152 @@
+"""The global planners, on the known map and the move lattice:
+
+- `frontier` (Yamauchi, 1997): the nearest reachable frontier, counted in moves; frontiers still there after two
+  arrivals are blacklisted until the map around them changes (frontiers.FrontierMemory).
+- `best-position` (the thesis): back to the past position where the most voxels were discovered, among those
+  with a frontier still near them, then local exploration resumes; with no such position left, the nearest
+  frontier.
+
+A plan is a list of lattice moves (lattice.Move). A planned move that collides is kept out of the lattice
+(`collided`) until the known map around it changes, and the plan is remade. `plan` returns the plan, or None and why none exists:
+`no_reachable_frontier` (the mission is complete), or `only_blacklisted_frontiers` (reachable frontiers remain,
+but every one was looked at twice without being explored: not complete, and said so).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mav_explore_planning.frontiers import REACH_M, FrontierMemory, distance_to, frontier_goals, frontier_mask
+from mav_explore_planning.lattice import Move, MoveLattice
+
+NO_REACHABLE_FRONTIER = "no_reachable_frontier"
+ONLY_BLACKLISTED_FRONTIERS = "only_blacklisted_frontiers"
+FRONTIER_NEAR_M = 2.0  # a past position is still promising while a frontier lies this close to it
+
+
+@dataclass
+class Plan:
+    moves: list[Move]
+    goal: np.ndarray  # world x, y
+    kind: str         # "frontier", "best-position" or "home"
+    frontier: bool = field(default=False)  # the goal looks at a frontier (arriving counts an attempt)
+
+
+@dataclass(frozen=True)
+class KnownMap:
+    """The mapper's whole known map: occupancy voxels (rows = y), its corner's world position, voxel size."""
+    grid: np.ndarray
+    origin: tuple[float, float]
+    resolution: float
+
+
+class FrontierPlanner:
+    name = "frontier"
+
+    def __init__(self, needed_clearance: float):
+        self.needed_clearance = needed_clearance
+        self.memory = FrontierMemory()
+        # Moves that collided: [x, y, action, the known map when first planned around it (None until then)]
+        self.blocked_moves: list[list] = []
+
+    def lattice(self, known: KnownMap, position) -> MoveLattice:
+        self._forget_blocked_moves(known)
+        return MoveLattice(known.grid, known.origin, known.resolution, position, self.needed_clearance,
+                           blocked_moves=[(x, y, action) for x, y, action, _ in self.blocked_moves])
+
+    def _forget_blocked_moves(self, known: KnownMap) -> None:
+        """A collided move stays out of the lattice until the known map within REACH_M of it changes after the
+        scan that followed the collision: then what the robot ran into is known, or was a one-off."""
+        kept = []
+        for x, y, action, snapshot in self.blocked_moves:
+            rows, cols = self._window(known, x, y)
+            here = known.grid[rows, cols].copy()
+            if snapshot is None or snapshot.shape != here.shape:
+                kept.append([x, y, action, here])
+            elif np.array_equal(snapshot, here):
+                kept.append([x, y, action, snapshot])
+        self.blocked_moves = kept
+
+    @staticmethod
+    def _window(known: KnownMap, x: float, y: float) -> tuple[slice, slice]:
+        reach = int(np.ceil(REACH_M / known.resolution))
+        c = int((x - known.origin[0]) / known.resolution)
+        r = int((y - known.origin[1]) / known.resolution)
+        return slice(max(0, r - reach), r + reach + 1), slice(max(0, c - reach), c + reach + 1)
+
+    def plan(self, known: KnownMap, position, history=None) -> tuple[Plan | None, str]:
+        lattice = self.lattice(known, position)
+        return self._nearest_frontier(known, lattice)
+
+    def _nearest_frontier(self, known: KnownMap, lattice: MoveLattice) -> tuple[Plan | None, str]:
+        goals, any_frontier = frontier_goals(known.grid, known.origin, known.resolution, lattice,
+                                             self.memory.blacklisted(known.grid, known.resolution))
+        node = lattice.search(goals)
+        if node is None:
+            blacklisted_left = lattice.search(any_frontier & ~goals) is not None
+            return None, ONLY_BLACKLISTED_FRONTIERS if blacklisted_left else NO_REACHABLE_FRONTIER
+        return Plan(lattice.moves_to(node), lattice.position(node), self.name, frontier=True), ""
+
+    def plan_to(self, known: KnownMap, position, goal, kind: str) -> Plan | None:
+        """A plan to the node nearest to `goal` (world x, y), or None when it is unreachable."""
+        lattice = self.lattice(known, position)
+        node = lattice.search_point(goal)
+        if node is None:
+            return None
+        return Plan(lattice.moves_to(node), lattice.position(node), kind)
+
+    def arrived(self, known: KnownMap, plan: Plan, position) -> None:
+        if plan.frontier:
+            self.memory.arrived(known.grid, known.resolution, known.origin, position)
+
+    def collided(self, position, action: int) -> None:
+        self.blocked_moves.append([float(position[0]), float(position[1]), int(action), None])
+
+
+class BestPositionPlanner(FrontierPlanner):
+    name = "best-position"
+
+    def __init__(self, needed_clearance: float):
+        super().__init__(needed_clearance)
+        self.used: set[tuple[float, float]] = set()
+
+    def plan(self, known: KnownMap, position, history=None) -> tuple[Plan | None, str]:
+        """`history`: (x, y, new voxels) of every step so far."""
+        lattice = self.lattice(known, position)
+        if history:
+            near_frontier = distance_to(frontier_mask(known.grid), known.resolution)
+            records = np.asarray(history, dtype=np.float64)
+            cols = np.floor((records[:, 0] - known.origin[0]) / known.resolution).astype(int)
+            rows = np.floor((records[:, 1] - known.origin[1]) / known.resolution).astype(int)
+            inside = (rows >= 0) & (rows < known.grid.shape[0]) & (cols >= 0) & (cols < known.grid.shape[1])
+            promising = np.zeros(len(records), dtype=bool)
+            promising[inside] = near_frontier[rows[inside], cols[inside]] <= FRONTIER_NEAR_M
+            promising &= records[:, 2] > 0
+            order = np.argsort(-records[:, 2], kind="stable")
+            searched = False
+            for k in order[promising[order]]:  # most discoveries first
+                key = (round(records[k, 0], 2), round(records[k, 1], 2))
+                node = lattice.node_at(records[k, :2])
+                if key in self.used:
+                    continue
+                if not searched:
+                    lattice.search(np.zeros(lattice.shape, dtype=bool))  # every reachable node
+                    searched = True
+                if not lattice.reachable(node) or lattice.steps[node] == 0:
+                    continue
+                self.used.add(key)
+                return Plan(lattice.moves_to(node), lattice.position(node), self.name), ""
+        return self._nearest_frontier(known, lattice)
+
+
+PLANNERS = {"frontier": FrontierPlanner, "best-position": BestPositionPlanner}
+
+
+def make_planner(name: str, needed_clearance: float) -> FrontierPlanner | None:
+    """A global planner by name ('none': None)."""
+    if name == "none":
+        return None
+    if name not in PLANNERS:
+        raise ValueError(f"unknown global planner '{name}' (none, {', '.join(PLANNERS)})")
+    return PLANNERS[name](needed_clearance)
