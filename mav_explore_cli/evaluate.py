@@ -53,10 +53,15 @@ def run(args) -> int:
     if args.episodes < 1 or args.max_steps < 1:
         print("mav-explore evaluate: --episodes and --max-steps must be >= 1")
         return 2
-    model = args.model
-    if args.agent == "dqn" and model is None:
-        from mav_explore_rl.policy import DEFAULT_MODEL
-        model = DEFAULT_MODEL
+    model = None
+    if args.agent == "dqn":
+        from mav_explore_rl.policy import DEFAULT_MODEL, PolicyError, load_policy
+        model = args.model or DEFAULT_MODEL
+        try:
+            load_policy(model)  # a model that cannot serve fails before any episode, naming the file
+        except PolicyError as exc:
+            print(f"mav-explore evaluate: {exc}")
+            return 2
     specs = args.worlds or evaluation.default_suite(args.maps or evaluation.SHARED_MAPS)
     config = MapperConfig()
     try:

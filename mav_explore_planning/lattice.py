@@ -9,13 +9,14 @@ up to five edges in the same direction into one 0.5 m move. Walls are seen about
 side passes only within 0.1 m of its centre line: a 0.25 m lattice missed such doors.
 
 Safety on the known map: every point of a move (checked every 5 cm) lies in a FREE voxel and keeps the needed
-clearance (the planners ask for the robot's radius: the known walls are thicker than the true ones, against
-which the mapper checks radius + margin) from OCCUPIED voxels (isolated ones excepted, see clearance_field),
-bilinear in a distance field at half-voxel cells (so the clearance at the centre of a passage of whole voxels is
-sampled, not interpolated away), with the test the simulated mapper applies to the true world. Unknown voxels do
-not count as obstacles for the clearance: right after a scan the robot's own surroundings are mostly unknown (the
-camera looks ahead), and a planner that fears them cannot leave its start. What an unknown voxel hid shows as a
-collision: that move is blacklisted.
+clearance (the planners ask for the robot's radius) from OCCUPIED voxels (isolated ones excepted, see
+clearance_field), bilinear in a distance field of half-voxel cells, measured to the centres of the obstacles'
+cells: up to 0.05 m closer than to their voxels' edges. That is a deliberate allowance: walls are known about a
+voxel thicker than they are on each side, and the mapper checks radius + margin against the true world, so a
+1.2 m door known as 0.8 m wide with a jamb a voxel out must still be passable; where the true world disagrees,
+the move collides and is blacklisted. Unknown voxels do not count as obstacles for the clearance: right after a
+scan the robot's own surroundings are mostly unknown (the camera looks ahead), and a planner that fears them
+cannot leave its start; what an unknown voxel hid shows as a collision too.
 """
 from __future__ import annotations
 
@@ -40,8 +41,8 @@ REVERSE = (1, 0, 3, 2)
 
 
 def clearance_field(known: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """(distance from each half-voxel cell centre to the nearest obstacle cell's edge in metres, whether the cell
-    may be flown through, the cell size). The grid's edge counts as an obstacle.
+    """(distance from each half-voxel cell centre to the nearest obstacle cell's centre in metres, whether the
+    cell may be flown through, the cell size). The grid's edge counts as an obstacle.
 
     An occupied voxel without an occupied neighbour (of 8) is taken for a spurious return of the noisy sensor
     (about 1 % of the rays, and a door seen only a few times keeps them) and flown through: walls and obstacles

@@ -1,0 +1,87 @@
+"""`mav-explore evaluate` as a user runs it: the installed command, real maps from ../shared/maps, the JSON it
+writes, the pictures, and a bad world spec refused before any episode runs."""
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+import torch
+
+from mav_explore_cli.processes import ros2_run_path
+from mav_explore_planning.evaluation import SHARED_MAPS
+from mav_explore_rl.learner import DQNLearner, LearnerConfig
+from mav_explore_rl.training import policy_checkpoint
+
+MAZE = SHARED_MAPS / "turtlebot4_maze" / "maze.yaml"
+EPISODE_KEYS = {"world", "seed", "coverage", "final_coverage", "steps_to_90", "distance_m", "collisions",
+                "planner_calls", "decision_ms_p50"}
+SUMMARY_KEYS = {"mean_final_coverage", "median_steps_to_90", "collisions_per_100_steps", "decision_ms_p50"}
+
+
+def evaluate(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([ros2_run_path("mav-explore"), "evaluate", *map(str, args)], capture_output=True,
+                          text=True, timeout=600)
+
+
+def check_result(result: dict, agent: str, episodes: int, max_steps: int) -> None:
+    assert result["agent"] == agent and len(result["episodes"]) == episodes
+    for episode in result["episodes"]:
+        assert EPISODE_KEYS <= set(episode)
+        coverage = episode["coverage"]
+        assert len(coverage) == episode["steps"] + 1 <= max_steps + 1
+        assert all(0.0 <= c <= 1.0 for c in coverage)
+        assert all(b >= a for a, b in zip(coverage, coverage[1:])), "coverage decreased"
+        assert episode["final_coverage"] == coverage[-1]
+        reached = [k for k, c in enumerate(coverage) if c >= 0.9]
+        assert episode["steps_to_90"] == (reached[0] if reached else None)
+    assert SUMMARY_KEYS <= set(result["summary"])
+    finals = [e["final_coverage"] for e in result["episodes"]]
+    assert result["summary"]["mean_final_coverage"] == pytest.approx(sum(finals) / len(finals), abs=1e-4)
+
+
+def test_agents_on_a_real_map_share_their_coverage_plot(tmp_path):
+    plots = tmp_path / "plots"
+    frontier = evaluate("--agent", "frontier", "--worlds", f"map:{MAZE}", "rooms:seed=3", "--max-steps", 1200,
+                        "--json", tmp_path / "frontier.json", "--plots", plots)
+    assert frontier.returncode == 0, frontier.stdout + frontier.stderr
+    result = json.loads((tmp_path / "frontier.json").read_text())
+    check_result(result, "frontier", 2, 1200)
+    maze = result["episodes"][0]
+    assert maze["world"] == f"map:{MAZE}" and maze["final_coverage"] >= 0.9 and maze["steps_to_90"] is not None
+    random = evaluate("--agent", "random", "--global-planner", "best-position", "--worlds", f"map:{MAZE}",
+                      "--max-steps", 300, "--episodes", 2, "--seed", 5, "--json", tmp_path / "random.json",
+                      "--plots", plots)
+    assert random.returncode == 0, random.stdout + random.stderr
+    result = json.loads((tmp_path / "random.json").read_text())
+    check_result(result, "random", 2, 300)
+    assert [e["seed"] for e in result["episodes"]] == [5, 6]
+    curves = json.loads((plots / "curves.json").read_text())
+    assert set(curves["turtlebot4_maze/maze"]) == {"frontier (seed 0)", "random + best-position (seed 5)",
+                                                   "random + best-position (seed 6)"}
+    pictures = {p.name for p in plots.glob("*.png")}
+    assert {"coverage_turtlebot4_maze_maze.png", "coverage_rooms_seed_3.png"} <= pictures
+    assert len([p for p in pictures if p.startswith("trajectory_")]) == 4
+    assert all((plots / p).stat().st_size > 10_000 for p in pictures)
+
+
+def test_the_dqn_agent_runs_a_model_of_mav_explore_train(tmp_path):
+    model = tmp_path / "model.pt"
+    torch.save(policy_checkpoint(DQNLearner(LearnerConfig())), model)
+    run = evaluate("--agent", "dqn", "--model", model, "--worlds", "rooms:seed=3", "--max-steps", 60,
+                   "--json", tmp_path / "dqn.json")
+    assert run.returncode == 0, run.stdout + run.stderr
+    check_result(json.loads((tmp_path / "dqn.json").read_text()), "dqn", 1, 60)
+
+
+def test_a_world_that_cannot_be_loaded_fails_before_any_episode(tmp_path):
+    run = evaluate("--agent", "frontier", "--worlds", "rooms:seed=3", "map:/nonexistent/floor.yaml",
+                   "--json", tmp_path / "out.json")
+    assert run.returncode == 2
+    assert "/nonexistent/floor.yaml" in run.stdout and "episode/s" not in run.stderr
+    assert not (tmp_path / "out.json").exists()
+    truncated = tmp_path / "model.pt"
+    truncated.write_bytes(b"PK\x03\x04 not a whole checkpoint")
+    run = evaluate("--agent", "dqn", "--model", truncated, "--worlds", "rooms:seed=3", "--json", tmp_path / "o.json")
+    assert run.returncode == 2 and str(truncated) in run.stdout

@@ -1,0 +1,188 @@
+"""The exploration core without ROS: plans on the move lattice, frontiers and their blacklist, the global planners
+and whole missions, on hand-made maps and worlds and on generated ones."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
+from mav_explore_mapper.commands import ACTION_DIRECTIONS
+from mav_explore_mapper.simulation import SimulatedMapper
+from mav_explore_mapper.worlds import World, close_with_frame, make_world
+from mav_explore_planning.agents import FrontierAgent, RandomAgent
+from mav_explore_planning.frontiers import FrontierMemory, frontier_mask
+from mav_explore_planning.lattice import MoveLattice
+from mav_explore_planning.mission import STEP_BUDGET, Mission, MissionConfig, SimulatedIO
+from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, ONLY_BLACKLISTED_FRONTIERS, BestPositionPlanner, \
+    FrontierPlanner, KnownMap
+
+RES = 0.2
+RADIUS = 0.3  # what the planners keep from known obstacles (evaluation.planning_clearance)
+
+
+def door_map() -> np.ndarray:
+    """8 m x 8 m known free, a wall at x = 4.0-4.2 m with a 0.8 m door centred on y = 4.0 m."""
+    known = np.full((40, 40), FREE, dtype=np.uint8)
+    known[:, 20] = OCCUPIED
+    known[18:22, 20] = FREE
+    return known
+
+
+def distance_to_occupied(known: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Exact distance from each point to the nearest occupied voxel's square (an independent check)."""
+    rows, cols = np.nonzero(known == OCCUPIED)
+    low_x, low_y = cols * RES, rows * RES
+    dx = np.maximum(np.maximum(low_x[None] - points[:, :1], 0.0), points[:, :1] - (low_x[None] + RES))
+    dy = np.maximum(np.maximum(low_y[None] - points[:, 1:], 0.0), points[:, 1:] - (low_y[None] + RES))
+    return np.hypot(dx, dy).min(axis=1)
+
+
+def swept_points(start, moves, every: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    position, points = np.asarray(start, dtype=float), [np.asarray(start, dtype=float)]
+    for move in moves:
+        end = position + ACTION_DIRECTIONS[move.action] * move.length
+        for s in np.arange(every, move.length + 1e-9, every):
+            points.append(position + ACTION_DIRECTIONS[move.action] * s)
+        position = end
+    return np.array(points), position
+
+
+def test_a_door_off_the_lattice_of_half_metre_moves_is_passed_with_short_moves():
+    known, start, goal = door_map(), (2.03, 2.27), (6.0, 6.0)
+    coarse = MoveLattice(known, (0.0, 0.0), RES, start, RADIUS, spacing=0.5)
+    assert coarse.search_point(goal) is None  # its node rows pass 0.23 m and 0.27 m off the door's centre
+    plan = FrontierPlanner(RADIUS).plan_to(KnownMap(known, (0.0, 0.0), RES), start, goal, "test")
+    assert plan is not None
+    lengths = [move.length for move in plan.moves]
+    assert max(lengths) <= 0.5 + 1e-9 and min(lengths) < 0.5  # short moves line the robot up with the door
+    points, end = swept_points(start, plan.moves)
+    assert np.hypot(*(end - goal)) <= 0.05 + 1e-9
+    # the planners' allowance: clearance measured to the obstacles' half-voxel cell centres (see lattice.py)
+    assert distance_to_occupied(known, points).min() >= RADIUS - RES / 4 - 1e-6
+
+
+def test_a_collided_move_is_kept_out_until_the_map_around_it_changes():
+    known = np.full((30, 30), FREE, dtype=np.uint8)
+    known[[0, -1], :] = known[:, [0, -1]] = OCCUPIED
+    planner, start, goal = FrontierPlanner(RADIUS), np.array([3.0, 3.0]), (3.0, 5.0)
+    first = planner.plan_to(KnownMap(known, (0.0, 0.0), RES), start, goal, "test").moves[0]
+    assert first.action == 0  # straight up
+    planner.collided(start, first.action)
+    replanned = planner.plan_to(KnownMap(known, (0.0, 0.0), RES), start, goal, "test")
+    assert replanned.moves[0].action != 0
+    assert planner.plan_to(KnownMap(known, (0.0, 0.0), RES), start, goal, "test").moves[0].action != 0
+    changed = known.copy()
+    changed[17, 15] = OCCUPIED  # what the robot ran into is now on the map, beside the move
+    again = planner.plan_to(KnownMap(changed, (0.0, 0.0), RES), start, goal, "test")
+    assert again.moves[0].action == 0 and not planner.blocked_moves
+
+
+def test_frontiers_seen_twice_are_blacklisted_and_retried_when_the_map_around_them_changes():
+    known = np.full((30, 30), FREE, dtype=np.uint8)
+    known[:, 20:] = UNKNOWN  # a frontier along x = 4.0 m
+    memory, here = FrontierMemory(), (3.5, 3.0)
+    assert frontier_mask(known)[:, 19].all()
+    for _ in range(2):
+        assert not memory.blacklisted(known, RES)[15, 19]
+        memory.arrived(known, RES, (0.0, 0.0), here)
+    blacklisted = memory.blacklisted(known, RES)
+    assert blacklisted[15, 19] and not blacklisted[0, 19]  # only the frontier within reach of the robot
+    known[15, 20] = FREE  # something new is known beside it
+    assert not memory.blacklisted(known, RES)[15, 19]
+
+
+def test_tiny_frontiers_are_noise():
+    known = np.full((20, 20), FREE, dtype=np.uint8)
+    known[5, 5] = UNKNOWN  # one unknown voxel: four frontier voxels, one cluster of 4 < 5
+    assert not frontier_mask(known).any()
+    known[10:12, 10:12] = UNKNOWN  # 8 frontier voxels around it
+    assert frontier_mask(known).sum() == 8
+
+
+def closed_world(with_window: bool = False) -> World:
+    """A 10 m x 6 m room at 0.2 m; optionally a second room behind a wall with a 0.4 m window (seen through,
+    never flown through: the robot needs 0.7 m)."""
+    occupied = np.zeros((30, 50 if not with_window else 80), dtype=bool)
+    if with_window:
+        occupied[:, 50] = True
+        occupied[14:16, 50] = False
+    return World(close_with_frame(occupied), RES, (0.0, 0.0), "test:closed")
+
+
+def run_mission(world: World, agent, planner=None, config=MissionConfig(max_steps=1500), seed: int = 0,
+                spawn=(2.1, 3.1)):
+    mapper = SimulatedMapper()
+    first = mapper.reset(seed=seed, world=world, spawn=spawn)
+    mission = Mission(SimulatedIO(mapper), agent, planner, config, first, RADIUS)
+    return mission, mission.run(), mapper
+
+
+def test_a_mission_ends_when_no_frontier_is_left_and_can_fly_home():
+    mission, result, mapper = run_mission(closed_world(), FrontierAgent(FrontierPlanner(RADIUS)),
+                                          config=MissionConfig(max_steps=1500, return_home=True))
+    assert result.end_reason == NO_REACHABLE_FRONTIER and result.steps < 1500
+    assert result.coverage[-1] >= 0.95
+    assert not frontier_mask(mapper.known_map()[0]).any()
+    assert np.hypot(*(np.array(result.path[-1]) - (2.1, 3.1))) <= 0.05 + 1e-9
+
+
+def test_a_frontier_seen_through_a_window_is_blacklisted_and_the_mission_says_so():
+    """The window's frontier is within reach from this side, but looking at it twice explores nothing behind it:
+    it is blacklisted, the robot never flies through, and the mission does not call itself complete."""
+    mission, result, mapper = run_mission(closed_world(with_window=True), FrontierAgent(FrontierPlanner(RADIUS)))
+    assert result.end_reason == ONLY_BLACKLISTED_FRONTIERS and result.steps < 1500
+    known, _ = mapper.known_map()
+    assert frontier_mask(known)[:, 49:].any()  # frontiers are left, at and behind the window
+    assert max(x for x, _ in result.path) < 10.0 - RADIUS  # and the robot never went there
+
+
+def test_the_best_position_is_reached_without_collisions():
+    world = make_world("rooms:seed=5")
+    mapper = SimulatedMapper()
+    output = mapper.reset(seed=0, world=world)
+    agent, history = RandomAgent(seed=0), []
+    agent.observe(output, None)
+    for _ in range(150):
+        move = agent.act(None, None)
+        output = mapper.step(move.action, move.length)
+        agent.observe(output, move)
+        history.append((output.pose[0], output.pose[1], output.new_voxels))
+    grid, origin = mapper.known_map()
+    planner = BestPositionPlanner(RADIUS)
+    plan, _ = planner.plan(KnownMap(grid, origin, RES), np.array(output.pose[:2]), history)
+    assert plan is not None and plan.kind == "best-position" and plan.moves
+    chosen = min(history, key=lambda h: np.hypot(h[0] - plan.goal[0], h[1] - plan.goal[1]))
+    assert chosen[2] >= np.percentile([h[2] for h in history], 90)  # one of the places that discovered most
+    for move in plan.moves:
+        output = mapper.step(move.action, move.length)
+        assert not output.collision
+    assert np.hypot(output.pose[0] - plan.goal[0], output.pose[1] - plan.goal[1]) <= 1e-6
+
+
+def test_the_frontier_baseline_explores_a_rooms_world_to_95_percent():
+    mission, result, _ = run_mission(make_world("rooms:seed=7"), FrontierAgent(FrontierPlanner(RADIUS)),
+                                     config=MissionConfig(max_steps=3000), spawn=None)
+    assert result.coverage[-1] >= 0.95
+    assert result.end_reason != STEP_BUDGET
+    assert np.all(np.diff(result.coverage) >= 0)
+
+
+def test_a_budget_ends_a_mission_and_says_so():
+    _, result, _ = run_mission(make_world("rooms:seed=7"), RandomAgent(seed=1),
+                               config=MissionConfig(max_steps=40), spawn=None)
+    assert result.end_reason == STEP_BUDGET and result.steps == 40
+    _, result, _ = run_mission(make_world("rooms:seed=7"), RandomAgent(seed=1),
+                               config=MissionConfig(max_steps=400, max_distance_m=5.0), spawn=None)
+    assert result.end_reason == "distance_budget" and 5.0 <= result.distance_m < 5.6
+
+
+def test_missions_are_deterministic():
+    runs = [run_mission(make_world("rooms:seed=7"), RandomAgent(seed=3), BestPositionPlanner(RADIUS),
+                        MissionConfig(max_steps=200), spawn=None)[1] for _ in range(2)]
+    assert runs[0].coverage == runs[1].coverage and runs[0].path == runs[1].path
+
+
+@pytest.mark.parametrize("setting", ["max_steps", "stuck_steps", "check_every"])
+def test_mission_settings_are_checked(setting):
+    with pytest.raises(ValueError, match=setting):
+        MissionConfig(**{setting: 0})
