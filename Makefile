@@ -10,7 +10,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 41
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 
-MSG_SOURCES := $(wildcard mav_explore_msgs/msg/*.msg mav_explore_msgs/srv/*.srv) \
+MSG_SOURCES := $(wildcard mav_explore_msgs/msg/*.msg mav_explore_msgs/srv/*.srv mav_explore_msgs/action/*.action) \
                mav_explore_msgs/CMakeLists.txt mav_explore_msgs/package.xml
 
 .PHONY: setup test demo bench clean

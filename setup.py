@@ -28,6 +28,7 @@ setup(
             "env_node = mav_explore_rl.env_node:main",
             "trainer_node = mav_explore_rl.trainer_node:main",
             "policy_server_node = mav_explore_rl.policy_server_node:main",
+            "explore_node = mav_explore_planning.explore_node:main",
             "recorder_node = mav_explore_bag.recorder_node:main",
             "replay_node = mav_explore_bag.replay_node:main",
             "mav-explore = mav_explore_cli.main:main",

@@ -52,11 +52,10 @@ def run_episode(world: World, agent_name: str, planner_name: str, seed: int, mis
     agent = make_agent(agent_name, needed, model, seed)
     run = Mission(SimulatedIO(mapper), agent, make_planner(planner_name, needed), mission, first, needed)
     result = run.run()
-    planner_calls = result.planner_calls + getattr(agent, "planner_calls", 0)
     entry = {"world": world.spec, "seed": seed, "coverage": [round(float(c), 5) for c in result.coverage],
              "final_coverage": round(float(result.coverage[-1]), 5), "steps_to_90": steps_to(result.coverage, 0.9),
              "distance_m": round(result.distance_m, 2), "collisions": result.collisions,
-             "planner_calls": planner_calls,
+             "planner_calls": result.planner_calls,
              "decision_ms_p50": round(float(np.median(result.decision_ms)), 3) if result.decision_ms else None,
              # the frontier agent plans now and then and follows its plan in between: its mean tells its cost
              "decision_ms_mean": round(float(np.mean(result.decision_ms)), 3) if result.decision_ms else None,

@@ -54,7 +54,7 @@ class MissionResult:
     decision_ms: list[float] = field(default_factory=list)  # the local agent's decisions
     distance_m: float = 0.0
     collisions: int = 0
-    planner_calls: int = 0
+    planner_calls: int = 0  # of the global planner and of an agent that plans
     end_reason: str = ""
 
     @property
@@ -76,6 +76,36 @@ class SimulatedIO:
         return KnownMap(grid, origin, self.mapper.config.resolution)
 
 
+class SubmapMosaic:
+    """The known map of a mapper that is only seen through its answers (over ROS): every answer's submap pasted
+    at its place, the grid grown when a submap falls outside it. The mapper changes its map only within sensor
+    range of the robot, well inside a submap, so the mosaic is the mapper's known map as of the last answer."""
+
+    def __init__(self, resolution: float):
+        self.resolution = resolution
+        self.grid: np.ndarray | None = None
+        self.origin = np.zeros(2)
+
+    def paste(self, output: StepOutput) -> None:
+        res = self.resolution
+        rows, cols = output.occupancy.shape
+        corner = np.asarray(output.submap_origin, dtype=np.float64)
+        if self.grid is None:
+            self.grid, self.origin = output.occupancy.copy(), corner.copy()
+            return
+        offset = np.rint((corner - self.origin) / res).astype(int)  # (columns, rows) of the submap's corner
+        low = np.minimum(offset, 0)
+        high = np.maximum(offset + (cols, rows), (self.grid.shape[1], self.grid.shape[0]))
+        if low.any() or (high > (self.grid.shape[1], self.grid.shape[0])).any():
+            grown = np.zeros((high[1] - low[1], high[0] - low[0]), dtype=self.grid.dtype)
+            grown[-low[1]:-low[1] + self.grid.shape[0], -low[0]:-low[0] + self.grid.shape[1]] = self.grid
+            self.grid, self.origin, offset = grown, self.origin + low * res, offset - low
+        self.grid[offset[1]:offset[1] + rows, offset[0]:offset[0] + cols] = output.occupancy
+
+    def known_map(self) -> KnownMap:
+        return KnownMap(self.grid, (float(self.origin[0]), float(self.origin[1])), self.resolution)
+
+
 class Mission:
     def __init__(self, io, agent, planner: FrontierPlanner | None, config: MissionConfig, first: StepOutput,
                  needed_clearance: float):
@@ -87,6 +117,7 @@ class Mission:
         self.plan: Plan | None = None
         self.history: list[tuple[float, float, int]] = []
         self.idle_steps = self.collisions_in_a_row = 0
+        self._agent_planner_calls = 0
         self.agent.observe(first, None)
 
     @property
@@ -114,6 +145,9 @@ class Mission:
             started = time.perf_counter()
             move = self.agent.act(self.io.known_map, self.position)
             self.result.decision_ms.append((time.perf_counter() - started) * 1e3)
+            calls = getattr(self.agent, "planner_calls", 0)  # an agent that plans (frontier) counts its plans
+            self.result.planner_calls += calls - self._agent_planner_calls
+            self._agent_planner_calls = calls
             if move is None:
                 self._end(self.agent.stopped or NO_REACHABLE_FRONTIER)
                 return

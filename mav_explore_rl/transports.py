@@ -68,6 +68,7 @@ class RosTransport:
         self._context = None
         self.client = None
         self._episode_id: int | None = None
+        self._services: dict = {}
 
     def _connect(self):
         import rclpy
@@ -94,11 +95,11 @@ class RosTransport:
         self._episode_id = response.initial.episode_id
         return self._checked(response.initial, step_output_from_message, f"service '{client.reset_service}'")
 
-    def step(self, action: int) -> StepOutput:
+    def step(self, action: int, magnitude: float = 0.0) -> StepOutput:
         from mav_explore_mapper.ros_messages import step_output_from_message
         if self.client is None:
             raise CommandError("no episode: call reset first")
-        result = self.client.step(action)
+        result = self.client.step(action, magnitude)
         if result.episode_id != self._episode_id:
             raise ValueError(f"answer on topic '{self.client.result_topic}' is of episode {result.episode_id}, this "
                              f"environment runs episode {self._episode_id}: another client has reset this mapper "
@@ -106,6 +107,23 @@ class RosTransport:
         if result.error:
             raise CommandError(result.error)
         return self._checked(result, step_output_from_message, f"topic '{self.client.result_topic}'")
+
+    def call(self, service_type, name: str, request, timeout: float | None = None):
+        """A service call from this transport's own context (its node spins while it waits): the answer, or
+        MapperUnavailable naming the service."""
+        from mav_explore_mapper.client import MapperUnavailable
+        client = self._connect()
+        if name not in self._services:
+            self._services[name] = self._node.create_client(service_type, name)
+        service = self._services[name]
+        client.spin_until(service.service_is_ready, f"service '{name}'", timeout)
+        future = service.call_async(request)
+        try:
+            client.spin_until(future.done, f"service '{name}'", timeout)
+        except MapperUnavailable:
+            service.remove_pending_request(future)
+            raise
+        return future.result()
 
     def _checked(self, message, convert, where: str) -> StepOutput:
         try:
@@ -117,6 +135,9 @@ class RosTransport:
     def close(self) -> None:
         if self._context is None:
             return
+        for service in self._services.values():
+            self._node.destroy_client(service)
+        self._services.clear()
         self.client.close()
         self._executor.shutdown()
         self._node.destroy_node()

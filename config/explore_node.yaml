@@ -1,0 +1,12 @@
+# explore_node parameters (defaults). ros2 run mav_explore explore_node --ros-args --params-file config/explore_node.yaml
+explore_node:
+  ros__parameters:
+    mapper_namespace: ""          # the mapper_node to explore with ("" = this node's namespace)
+    agent: dqn                    # local agent: dqn (policy_server_node's get_action), frontier, random
+    policy_namespace: ""          # where policy_server_node serves get_action (agent dqn)
+    global_planner: best-position # none, best-position, frontier (a goal may name another)
+    max_steps: 3000               # step budget of a mission whose goal gives none
+    stuck_steps: 10               # steps without discoveries before the global planner takes over
+    seed: 0                       # seed of the random agent
+    start_on_launch: false        # true: run one mission at start, then exit (the demo)
+    timeout: 10.0                 # seconds to wait for the mapper's or the policy server's answers

@@ -1,0 +1,254 @@
+"""explore_node: whole exploration missions over ROS, as a ROS action (`explore`, mav_explore_msgs/Explore), the
+way Nav2 serves long-running tasks: other stacks start one with budgets and a global planner, watch its feedback
+(coverage, steps, distance, planner calls, state) and cancel it (the robot stops where it is).
+
+It drives a mapper_node (simulated; each mission starts a new episode of it) lockstep over the mapper's `action`
+/ `step_result` topics, from its own rclpy context like env_node, with a local agent — `dqn` (policy_server_node's
+`get_action`, given each answer's LocalMap), `frontier` or `random` — and the global planner of
+mav_explore_planning when the agent is stuck. It keeps the mapper's known map from the submaps of the answers
+(mission.SubmapMosaic), and publishes the robot's path (nav_msgs/Path, `exploration_path`) and the frontiers and
+the current plan (visualization_msgs/MarkerArray, `exploration_markers`) for RViz or Foxglove.
+
+start_on_launch:=true runs one mission at start (the demo) and exits when it ends.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from geometry_msgs.msg import Point, PoseStamped
+from mav_explore_msgs.action import Explore
+from mav_explore_msgs.srv import GetAction
+from nav_msgs.msg import Path
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.node import Node
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from mav_explore_mapper.client import MapperUnavailable
+from mav_explore_mapper.commands import CommandError
+from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.interface import FRAME_ID
+from mav_explore_mapper.ros_messages import local_map_message, pose_message
+from mav_explore_planning.agents import AGENTS, DQN_MOVE_M, make_agent
+from mav_explore_planning.frontiers import frontier_mask
+from mav_explore_planning.lattice import Move, moved
+from mav_explore_planning.mission import Mission, MissionConfig, SubmapMosaic
+from mav_explore_planning.planners import PLANNERS, make_planner
+from mav_explore_ros.names import namespaced
+from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
+
+PATH_TOPIC, MARKERS_TOPIC, EXPLORE_ACTION = "exploration_path", "exploration_markers", "explore"
+PUBLISH_EVERY = 10  # steps between path, marker and feedback publications
+
+
+class ServerAgent:
+    """The dqn agent through policy_server_node: each answer's submap goes to `get_action` (the server keeps this
+    actor's frame stack), the answer's action is the move."""
+    name = "dqn"
+
+    def __init__(self, transport, service: str, actor_id: int):
+        self.transport, self.service, self.actor_id = transport, service, actor_id
+        self.stopped = ""
+
+    def observe(self, output, move: Move | None) -> None:
+        self._output, self._move = output, move
+
+    def act(self, known_map, position) -> Move:
+        request = GetAction.Request(actor_id=self.actor_id, last_action=-1 if self._move is None else self._move.action,
+                                    collision=bool(self._output.collision) and self._move is not None)
+        request.submap = local_map_message(self._output, Header(frame_id=FRAME_ID))
+        response = self.transport.call(GetAction, self.service, request)
+        if response.error:
+            raise ValueError(f"policy server '{self.service}': {response.error}")
+        return Move(int(response.action), DQN_MOVE_M)
+
+
+class RosMissionIO:
+    """mapper_node as a mission's mapper: its answers over ROS, its known map from their submaps."""
+
+    def __init__(self, transport, resolution: float):
+        self.transport, self.mosaic = transport, SubmapMosaic(resolution)
+
+    def start(self):
+        first = self.transport.reset(-1, "")  # a new episode of the mapper's world, its next seed
+        self.mosaic.paste(first)
+        return first
+
+    def step(self, action: int, magnitude: float):
+        output = self.transport.step(action, magnitude)
+        self.mosaic.paste(output)
+        return output
+
+    def known_map(self):
+        return self.mosaic.known_map()
+
+
+class ExploreNode(Node):
+    def __init__(self) -> None:
+        super().__init__("explore_node")
+        mapper_namespace = declare(self, "mapper_namespace", "", "namespace of the mapper_node to explore with")
+        self.agent_name = declare(self, "agent", "dqn", f"local agent: {', '.join(AGENTS)} (dqn: policy_server_node)")
+        self.policy_service = namespaced(declare(self, "policy_namespace", "",
+                                                 "namespace of policy_server_node (agent dqn)"), "get_action")
+        self.planner_name = declare(self, "global_planner", "best-position",
+                                    f"global planner: none, {', '.join(PLANNERS)}")
+        self.max_steps = declare(self, "max_steps", 3000, "step budget of a mission whose goal gives none", 1, 10**7)
+        self.stuck_steps = declare(self, "stuck_steps", 10, "steps without discoveries before the global planner "
+                                   "takes over", 1, 10**6)
+        self.seed = declare(self, "seed", 0, "seed of the random agent", 0, 2**31 - 1)
+        self.start_on_launch = declare(self, "start_on_launch", False, "run one mission at start, then exit")
+        timeout = declare(self, "timeout", 10.0, "seconds to wait for the mapper's or policy server's answers",
+                          0.1, 600.0)
+        if self.agent_name not in AGENTS:
+            raise StartupError(f"parameter 'agent' must be one of {', '.join(AGENTS)}, got '{self.agent_name}'")
+        if self.planner_name != "none" and self.planner_name not in PLANNERS:
+            raise StartupError(f"parameter 'global_planner' must be none or one of {', '.join(PLANNERS)}, got "
+                               f"'{self.planner_name}'")
+        from mav_explore_rl.transports import RosTransport
+        self.config = MapperConfig()
+        self.transport = RosTransport(mapper_namespace, timeout, mapper_config=self.config)
+        self.transport.cancelled = stop_requested
+        self.path_pub = self.create_publisher(Path, PATH_TOPIC, 1)
+        self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, 1)
+        self.mission: Mission | None = None
+        self.goal_handle = None
+        self._finished = None  # the result future of the running mission
+        self._server = ActionServer(self, Explore, EXPLORE_ACTION, execute_callback=self._execute,
+                                    goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT)
+        self._timer = self.create_timer(0.0, self._tick)
+        self._timer.cancel()
+        if self.start_on_launch:
+            self._launch_timer = self.create_timer(0.0, self._launch)
+
+    # --------------------------------------------------------------------------------------------- missions
+    def _on_goal(self, goal) -> GoalResponse:
+        if self.mission is not None:
+            self.get_logger().warning("a mission is running: goal refused (cancel it first)")
+            return GoalResponse.REJECT
+        planner = goal.global_planner or self.planner_name
+        if planner != "none" and planner not in PLANNERS:
+            self.get_logger().warning(f"goal refused: unknown global planner '{planner}'")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _launch(self) -> None:
+        self._launch_timer.cancel()
+        try:
+            self._begin(None, Explore.Goal())
+        except (MapperUnavailable, ValueError, CommandError) as exc:
+            self.get_logger().error(f"mission not started: {exc}")
+            self.exit_code = 1
+            self.context.try_shutdown()
+
+    async def _execute(self, goal_handle):
+        from rclpy.task import Future
+        self._finished = Future()
+        try:
+            self._begin(goal_handle, goal_handle.request)
+        except (MapperUnavailable, ValueError, CommandError) as exc:
+            goal_handle.abort()
+            return Explore.Result(end_reason="error", message=str(exc), coverage=float("nan"))
+        return await self._finished
+
+    def _begin(self, goal_handle, goal) -> None:
+        needed = self.config.robot_radius  # planning_clearance (see mav_explore_planning/lattice.py)
+        planner_name = goal.global_planner or self.planner_name
+        config = MissionConfig(max_steps=goal.max_steps or self.max_steps,
+                               max_distance_m=goal.max_distance_m or float("inf"), stuck_steps=self.stuck_steps,
+                               return_home=goal.return_home)
+        self.io = RosMissionIO(self.transport, self.config.resolution)
+        first = self.io.start()
+        agent = ServerAgent(self.transport, self.policy_service, 0) if self.agent_name == "dqn" else \
+            make_agent(self.agent_name, needed, seed=self.seed)
+        self.mission = Mission(self.io, agent, make_planner(planner_name, needed), config, first, needed)
+        self.goal_handle = goal_handle
+        self.get_logger().info(f"mission started: agent {self.agent_name}, global planner {planner_name}, "
+                               f"budget {config.max_steps} steps")
+        self._timer.reset()
+
+    def _tick(self) -> None:
+        mission = self.mission
+        if mission is None:
+            return
+        if self.goal_handle is not None and self.goal_handle.is_cancel_requested:
+            return self._end("cancelled")
+        try:
+            mission.step()
+        except (MapperUnavailable, ValueError, CommandError) as exc:
+            if stop_requested():
+                return
+            self.get_logger().error(f"mission stopped: {exc}")
+            return self._end("error", str(exc))
+        if mission.result.steps % PUBLISH_EVERY == 0 or mission.done:
+            self._publish(mission)
+        if mission.done:
+            self._end(mission.result.end_reason)
+
+    def _end(self, reason: str, message: str = "") -> None:
+        self._timer.cancel()
+        mission, self.mission = self.mission, None
+        self._publish(mission)
+        r = mission.result
+        result = Explore.Result(end_reason=reason, message=message, coverage=float(r.coverage[-1]), steps=r.steps,
+                                distance_m=r.distance_m, collisions=r.collisions, planner_calls=r.planner_calls)
+        self.get_logger().info(f"mission ended ({reason}): coverage {r.coverage[-1]:.3f}, {r.steps} steps, "
+                               f"{r.distance_m:.1f} m, {r.collisions} collisions, {r.planner_calls} planner calls")
+        if self.goal_handle is not None:
+            {"cancelled": self.goal_handle.canceled, "error": self.goal_handle.abort}.get(
+                reason, self.goal_handle.succeed)()
+            self._finished.set_result(result)
+        elif self.start_on_launch:
+            self.context.try_shutdown()  # the demo's mission is over: main() cleans up
+        self.goal_handle = None
+
+    # ------------------------------------------------------------------------------------------- publishing
+    def _publish(self, mission: Mission) -> None:
+        header = Header(stamp=self.get_clock().now().to_msg(), frame_id=FRAME_ID)
+        r = mission.result
+        path = Path(header=header)
+        path.poses = [PoseStamped(header=header, pose=pose_message(x, y, 0.0)) for x, y in r.path]
+        self.path_pub.publish(path)
+        self.markers_pub.publish(self._markers(mission, header))
+        if self.goal_handle is not None:
+            state = "local" if mission.plan is None else ("home" if mission.plan.kind == "home" else "global")
+            self.goal_handle.publish_feedback(Explore.Feedback(
+                state=state, coverage=float(r.coverage[-1]), steps=r.steps, distance_m=r.distance_m,
+                collisions=r.collisions, planner_calls=r.planner_calls))
+
+    def _markers(self, mission: Mission, header: Header) -> MarkerArray:
+        known = self.io.known_map()
+        rows, cols = np.nonzero(frontier_mask(known.grid))
+        frontiers = Marker(header=header, ns="frontiers", id=0, type=Marker.CUBE_LIST, action=Marker.ADD)
+        frontiers.scale.x = frontiers.scale.y = frontiers.scale.z = known.resolution
+        frontiers.color = ColorRGBA(r=1.0, g=0.2, b=0.2, a=0.8)
+        frontiers.points = [Point(x=known.origin[0] + (c + 0.5) * known.resolution,
+                                  y=known.origin[1] + (r + 0.5) * known.resolution) for r, c in zip(rows, cols)]
+        plan = Marker(header=header, ns="plan", id=1, type=Marker.LINE_STRIP, action=Marker.ADD)
+        plan.scale.x = 0.05
+        plan.color = ColorRGBA(r=0.1, g=0.4, b=1.0, a=1.0)
+        flown = mission.plan or getattr(mission.agent, "plan", None)  # the global plan, or the frontier agent's
+        if flown is not None:
+            position = mission.position
+            points = [position]
+            for move in flown.moves:
+                position = moved(position, move)
+                points.append(position)
+            plan.points = [Point(x=float(x), y=float(y)) for x, y in points]
+        else:
+            plan.action = Marker.DELETE
+        return MarkerArray(markers=[frontiers, plan])
+
+    def destroy_node(self) -> None:
+        self._server.destroy()
+        self.transport.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    # Its steps wait on its own rclpy context: signals must only ask it to stop (see spin_node).
+    return spin_node(ExploreNode, args, own_signals=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

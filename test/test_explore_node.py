@@ -1,0 +1,113 @@
+"""explore_node as other stacks use it: a mission is a ROS action served beside mapper_node and
+policy_server_node, each in its own process; its feedback, result, path and markers arrive over ROS; a mission
+can be cancelled; a second goal during a mission is refused; the launch mission ends the node by itself."""
+from __future__ import annotations
+
+import signal
+
+import pytest
+import torch
+from conftest import wait_until
+
+from mav_explore_rl.learner import DQNLearner, LearnerConfig
+from mav_explore_rl.training import policy_checkpoint
+
+TIMEOUT_S = 60.0
+
+
+@pytest.fixture
+def explore_client(ros):
+    from mav_explore_msgs.action import Explore
+    from rclpy.action import ActionClient
+    client = ActionClient(ros, Explore, "explore")
+    yield client
+    client.destroy()
+
+
+def send(ros, client, feedback: list, **goal):
+    from mav_explore_msgs.action import Explore
+    wait_until(lambda: client.server_is_ready(), TIMEOUT_S, "the explore action server", spin_node=ros)
+    future = client.send_goal_async(Explore.Goal(**goal), feedback_callback=lambda f: feedback.append(f.feedback))
+    wait_until(future.done, TIMEOUT_S, "the goal's answer", spin_node=ros)
+    return future.result()
+
+
+def result_of(ros, handle, process):
+    future = handle.get_result_async()
+    wait_until(future.done, TIMEOUT_S, "the mission's result", spin_node=ros, process=process)
+    return future.result()
+
+
+def test_a_dqn_mission_over_ros_reports_its_progress_and_ends_at_its_budget(start_node, ros, tmp_path,
+                                                                            explore_client):
+    from action_msgs.msg import GoalStatus
+    from nav_msgs.msg import Path
+    from visualization_msgs.msg import MarkerArray
+    model = tmp_path / "model.pt"
+    torch.save(policy_checkpoint(DQNLearner(LearnerConfig())), model)
+    paths, markers = [], []
+    subscriptions = [ros.create_subscription(Path, "exploration_path", paths.append, 10),
+                     ros.create_subscription(MarkerArray, "exploration_markers", markers.append, 10)]
+    processes = [start_node("mapper_node", ["-p", "world:=rooms:seed=2"]),
+                 start_node("policy_server_node", ["-p", f"checkpoint:={model}"]),
+                 start_node("explore_node", ["-p", "agent:=dqn", "-p", "global_planner:=best-position"])]
+    feedback = []
+    handle = send(ros, explore_client, feedback, max_steps=80)
+    assert handle.accepted
+    refused = send(ros, explore_client, [], max_steps=10)  # one mission at a time
+    assert not refused.accepted
+    answer = result_of(ros, handle, processes[2])
+    result = answer.result
+    assert answer.status == GoalStatus.STATUS_SUCCEEDED
+    assert result.end_reason == "step_budget" and result.steps == 80
+    assert 0.0 < result.coverage <= 1.0 and result.distance_m > 0.0
+    steps = [f.steps for f in feedback]
+    assert steps == sorted(steps) and steps[-1] == 80 and len(steps) >= 5
+    coverages = [f.coverage for f in feedback]
+    assert coverages == sorted(coverages) and coverages[-1] == pytest.approx(result.coverage)
+    assert {f.state for f in feedback} <= {"local", "global", "home"}
+    wait_until(lambda: paths and len(paths[-1].poses) == 81, TIMEOUT_S, "the whole path", spin_node=ros)
+    assert paths[-1].header.frame_id == "map"
+    wait_until(lambda: markers, TIMEOUT_S, "the markers", spin_node=ros)
+    assert {m.ns for m in markers[-1].markers} == {"frontiers", "plan"}
+    for subscription in subscriptions:
+        ros.destroy_subscription(subscription)
+    for process in reversed(processes):
+        assert process.stop(signal.SIGINT, timeout=3.0) <= 3.0, f"{process.name}:\n{process.output()}"
+        assert process.proc.returncode == 0, f"{process.name} exited {process.proc.returncode}:\n{process.output()}"
+
+
+def test_a_cancelled_mission_stops_where_it_is(start_node, ros, explore_client):
+    from action_msgs.msg import GoalStatus
+    processes = [start_node("mapper_node", ["-p", "world:=rooms:seed=2"]),
+                 start_node("explore_node", ["-p", "agent:=frontier"])]
+    feedback = []
+    handle = send(ros, explore_client, feedback, max_steps=100000, global_planner="none")
+    wait_until(lambda: feedback and feedback[-1].steps >= 30, TIMEOUT_S, "30 steps of feedback", spin_node=ros)
+    cancel = handle.cancel_goal_async()
+    wait_until(cancel.done, TIMEOUT_S, "the cancel's answer", spin_node=ros)
+    answer = result_of(ros, handle, processes[1])
+    assert answer.status == GoalStatus.STATUS_CANCELED and answer.result.end_reason == "cancelled"
+    assert 30 <= answer.result.steps < 100000
+    again = send(ros, explore_client, [], max_steps=20, global_planner="frontier")  # the node takes the next
+    assert again.accepted and result_of(ros, again, processes[1]).result.steps == 20
+    unknown = send(ros, explore_client, [], max_steps=20, global_planner="teleport")
+    assert not unknown.accepted
+
+
+def test_the_launch_mission_runs_to_its_end_and_the_node_exits_by_itself(start_node, ros):
+    mapper = start_node("mapper_node", ["-p", "world:=rooms:seed=2"])
+    explorer = start_node("explore_node", ["-p", "agent:=frontier", "-p", "start_on_launch:=true", "-p",
+                                           "max_steps:=50"], wait=False)
+    assert explorer.proc.wait(timeout=TIMEOUT_S) == 0, explorer.output()
+    assert "mission ended (step_budget)" in explorer.output() and "50 steps" in explorer.output()
+    assert mapper.proc.poll() is None
+
+
+def test_bad_parameters_and_a_missing_mapper_are_reported(start_node):
+    bad = start_node("explore_node", ["-p", "agent:=oracle"], wait=False)
+    assert bad.proc.wait(timeout=TIMEOUT_S) == 2 and "agent" in bad.output() and "oracle" in bad.output()
+    alone = start_node("explore_node", ["-p", "agent:=frontier", "-p", "start_on_launch:=true", "-p",
+                                        "timeout:=1.0"], wait=False)
+    assert alone.proc.wait(timeout=TIMEOUT_S) == 1
+    assert "mission not started" in alone.output() and "reset" in alone.output()
