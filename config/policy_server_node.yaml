@@ -1,7 +1,7 @@
 # policy_server_node parameters (defaults). ros2 run mav_explore policy_server_node --ros-args --params-file config/policy_server_node.yaml
 policy_server_node:
   ros__parameters:
-    checkpoint: ""             # model.pt to serve at start ("" = wait for weights from trainer_node)
+    checkpoint: shipped        # policy at start: shipped (the package's model), a model.pt, or none (wait for trainer_node)
     frames: 4                  # frames per stacked observation (the environment's)
     submap_size: 128           # cells per side of the submaps served
     wall_threshold: 230.0      # colour below which a known cell is a wall (the environment's)

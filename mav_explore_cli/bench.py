@@ -215,12 +215,14 @@ def training(steps: int) -> dict:
             "train_updates_per_s": round((timed.learner.updates - updates) / summary["wall_s"], 1)}
 
 
+from mav_explore_cli.bench_planning import planning  # noqa: E402  (decisions and plans against map size)
 from mav_explore_cli.bench_ros_learning import policy_ros, ros_training  # noqa: E402  (the learner's ROS graph)
 
 BENCHMARKS = {"mapper_core": (mapper_core, 5000), "mapper_scaling": (mapper_scaling, 3000),
               "ros_lockstep": (ros_lockstep, 3000), "env_local": (env_local, 5000),
               "env_vector": (env_vector, 2000), "recorder": (recorder, 3000), "learner": (learner, 300),
-              "training": (training, 4000), "policy_ros": (policy_ros, 1000), "ros_training": (ros_training, 2000)}
+              "training": (training, 4000), "policy_ros": (policy_ros, 1000), "ros_training": (ros_training, 2000),
+              "planning": (planning, 100)}
 
 
 def machine() -> dict:

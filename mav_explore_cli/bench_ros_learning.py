@@ -62,7 +62,8 @@ def policy_ros(steps: int) -> dict:
     from mav_explore_rl.learner import DQNLearner, LearnerConfig
     from mav_explore_rl.policy import weights_bytes
     from mav_explore_rl.trainer_node import WEIGHTS_QOS, WEIGHTS_TOPIC
-    server = NodeProcess.ros2_run("policy_server_node", [], Path(tempfile.mkdtemp(prefix="mav_explore_bench_")))
+    server = NodeProcess.ros2_run("policy_server_node", ["-p", "checkpoint:=none"],
+                                  Path(tempfile.mkdtemp(prefix="mav_explore_bench_")))
     try:
         with _probe("mav_explore_bench_policy") as node:
             publisher = node.create_publisher(PolicyWeights, WEIGHTS_TOPIC, WEIGHTS_QOS)
@@ -120,7 +121,7 @@ def ros_training(steps: int) -> dict:
                                      lambda m: learned.append((time.monotonic(), int(m.steps))), WEIGHTS_QOS)
             for name, arguments in (("mapper_node", ["-p", "world:=primitives:seed=1"]),
                                     ("trainer_node", ["-p", "learning_starts:=500", "-p", "publish_every:=100"]),
-                                    ("policy_server_node", []),
+                                    ("policy_server_node", ["-p", "checkpoint:=none"]),
                                     ("env_node", ["-p", "policy:=server", "-p", "send_transitions:=true", "-p",
                                                   "world:=primitives:seed=1", "-p", "epsilon:=0.1"])):
                 processes.append(NodeProcess.ros2_run(name, arguments, folder))

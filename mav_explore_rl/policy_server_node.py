@@ -3,7 +3,8 @@
 - Service `get_action` (GetAction): a stacked observation, or a raw LocalMap that joins the frame stack kept for
   the request's actor id (preprocessed as the environment does); answers the action, the Q-values and the
   version of the weights that answered. A malformed request is answered with `error`, and the server serves on.
-- Weights: the `checkpoint` file at start (exit code 2 naming it when it is missing, corrupt or of other shapes),
+- Weights: the `checkpoint` file at start (the shipped model by default; exit code 2 naming it when it is
+  missing, corrupt or of other shapes; `none`: no weights until trainer_node's),
   then every PolicyWeights from trainer_node on `policy_weights`. A swap replaces the model whole between two
   requests; weights of another network are refused with a logged error, and the old ones stay.
 - drive:=true follows a mapper's `step_result` and publishes its next `action` itself, so that another stack's
@@ -40,8 +41,8 @@ UNMATCHED_RETRY_S = 0.2
 class PolicyServerNode(Node):
     def __init__(self) -> None:
         super().__init__("policy_server_node")
-        checkpoint = declare(self, "checkpoint", "",
-                             "policy checkpoint file (model.pt) to serve at start ('': wait for trainer_node)")
+        checkpoint = declare(self, "checkpoint", "shipped", "policy to serve at start: 'shipped' (the model in "
+                             "this package), a model.pt of mav-explore train, or 'none' (wait for trainer_node)")
         frames = declare(self, "frames", 4, "frames per stacked observation (the environment's)", 1, 64)
         size = declare(self, "submap_size", 128, "cells per side of the submaps served", 8, 4096)
         wall_threshold = declare(self, "wall_threshold", float(DEFAULT_WALL_THRESHOLD),
@@ -54,7 +55,10 @@ class PolicyServerNode(Node):
         from mav_explore_rl.policy import Driver, PolicyError, PolicyServer, load_policy
         torch.set_num_threads(threads)
         self.server = PolicyServer(frames, size, wall_threshold)
-        if checkpoint:
+        if checkpoint == "shipped":
+            from mav_explore_rl.policy import DEFAULT_MODEL
+            checkpoint = str(DEFAULT_MODEL)
+        if checkpoint not in ("", "none"):
             try:
                 policy = load_policy(Path(checkpoint))  # its errors name the file
             except PolicyError as exc:

@@ -1,4 +1,5 @@
-"""`make demo`'s command, shortened: a mapper and a recorder as processes, a mission over ROS, pictures, a bag."""
+"""`make demo`'s command, shortened: recorder, mapper, policy server and explorer as processes, a mission over ROS
+that ends by itself, pictures, a bag."""
 from __future__ import annotations
 
 import json
@@ -13,8 +14,10 @@ def test_the_demo_explores_a_real_map_over_ros_and_records_it(tmp_path):
                              "--output", str(tmp_path)], capture_output=True, text=True, timeout=300, cwd=REPO)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["steps"] == 150 and 0.0 < summary["final_coverage"] <= 1.0 and summary["bag_healthy"]
+    assert summary["steps"] == 150 and summary["mission"] == "step_budget"
+    assert 0.0 < summary["final_coverage"] <= 1.0 and summary["bag_healthy"]
     assert summary["bag_topics"]["/step_result"]["count"] >= 151
     assert summary["bag_topics"]["/action"]["count"] == 150
+    assert "coverage" in result.stdout.splitlines()[-1] and "dqn + best-position" in result.stdout
     for picture in ("coverage.png", "trajectory.png"):
         assert (tmp_path / picture).read_bytes()[:4] == b"\x89PNG"

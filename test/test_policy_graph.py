@@ -141,7 +141,7 @@ def test_four_processes_learn_over_ros_and_exit_cleanly(start_node, ros, owned, 
     out = tmp_path / "trainer"
     processes = [start_node("mapper_node", ["-p", "world:=rooms:seed=2"]),
                  start_node("trainer_node", [*SMALL_ARGS, "-p", "publish_every:=5", "-p", f"output:={out}"]),
-                 start_node("policy_server_node"),
+                 start_node("policy_server_node", ["-p", "checkpoint:=none"]),
                  start_node("env_node", ["-p", "policy:=server", "-p", "send_transitions:=true", "-p",
                                          "transition_batch:=16", "-p", "world:=rooms:seed=2"])]
     served = lambda: [b.policy_version for b in batches]  # noqa: E731
@@ -167,7 +167,7 @@ def test_four_processes_learn_over_ros_and_exit_cleanly(start_node, ros, owned, 
 def test_every_answer_comes_from_one_consistent_model_during_hot_swaps(start_node, ros, owned):
     """Requests from three clients at once while new weights keep arriving: each answer's Q-values are exactly
     those of the version it names."""
-    start_node("policy_server_node")
+    start_node("policy_server_node", ["-p", "checkpoint:=none"])
     publisher = weights_publisher(ros, owned)
     rng = np.random.default_rng(0)
     observation = (rng.integers(0, 2, (8, 128, 128)) * 255).astype(np.uint8)
@@ -245,7 +245,7 @@ def test_an_unusable_checkpoint_file_exits_with_code_2_naming_it(start_node, tmp
 
 
 def test_weights_of_another_shape_are_refused_and_the_old_ones_served(start_node, ros, owned):
-    start_node("policy_server_node")
+    start_node("policy_server_node", ["-p", "checkpoint:=none"])
     log = rosout_watcher(ros, owned, "policy_server_node")
     publisher = weights_publisher(ros, owned)
     publisher.publish(weights_message(learner_of(seed=1), 1))

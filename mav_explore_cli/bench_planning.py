@@ -1,0 +1,72 @@
+"""Benchmarks of the exploration core (for `mav-explore bench`): the thesis' claim is a decision time that stays
+constant as the explored map grows, where classic frontier planning grows with it. On explored maps of
+50 m x 50 m, 100 m x 40 m and 400 m x 400 m (a primitives world of the default density, known everywhere but a
+2 m unknown band along its right edge, the robot at its centre): the DQN's decision (submap, preprocessing,
+greedy network), the frontier planner and the best-position planner (with 1,000 past positions), in ms."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
+from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.simulation import SimulatedMapper
+from mav_explore_mapper.worlds import make_world
+
+SIZES = {"50x50": (50, 50), "100x40": (100, 40), "400x400": (400, 400)}
+DENSITY = 100 / (100.0 * 40.0)  # objects per square metre of the default world
+
+
+def _explored(width: int, height: int):
+    """(world, known map, robot position near the centre)."""
+    world = make_world(f"primitives:seed=3,width={width},height={height},"
+                       f"max_objects={round(DENSITY * width * height)}")
+    known = np.where(world.occupied, OCCUPIED, FREE).astype(np.uint8)
+    known[:, -int(2.0 / world.resolution):] = UNKNOWN
+    mapper = SimulatedMapper()
+    mapper.set_world(world)
+    cells = mapper.truth.spawn_cells
+    centre = np.array(world.shape) / 2
+    r, c = cells[np.argmin(np.hypot(*(cells - centre).T))]
+    return world, mapper, known, np.array([(c + 0.5) * world.resolution, (r + 0.5) * world.resolution])
+
+
+def _median_ms(function, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append((time.perf_counter() - start) * 1e3)
+    return round(float(np.median(times)), 3)
+
+
+def planning(steps: int) -> dict:
+    """DQN decision and frontier / best-position planning time on 50 x 50, 100 x 40 and 400 x 400 m maps."""
+    from mav_explore_planning.planners import BestPositionPlanner, FrontierPlanner, KnownMap
+    from mav_explore_rl.policy import DEFAULT_MODEL, PolicyServer, load_policy
+    from mav_explore_rl.preprocessing import observation_frame
+    server = PolicyServer()
+    server.accept(load_policy(DEFAULT_MODEL))
+    clearance = MapperConfig().robot_radius
+    out = {"dqn_decision_ms": {}, "frontier_planner_ms": {}, "best_position_planner_ms": {}}
+    for name, (width, height) in SIZES.items():
+        world, mapper, known, position = _explored(width, height)
+        output = mapper.reset(seed=0, spawn=tuple(position))
+
+        def decide():
+            esdf, occupancy, _ = mapper.map.submap(mapper._position)
+            server.act(np.tile(observation_frame(esdf, occupancy, output.max_distance), (4, 1, 1)), 0, False)
+        decide()
+        out["dqn_decision_ms"][name] = _median_ms(decide, max(20, steps))
+        known_map = KnownMap(known, world.origin, world.resolution)
+        rng = np.random.default_rng(0)
+        cells = mapper.truth.spawn_cells[rng.integers(len(mapper.truth.spawn_cells), size=1000)]
+        history = [((c + 0.5) * world.resolution, (r + 0.5) * world.resolution, int(rng.integers(1, 500)))
+                   for r, c in cells]
+        repeats = max(3, steps // 20)
+        out["frontier_planner_ms"][name] = _median_ms(lambda: FrontierPlanner(clearance).plan(known_map, position),
+                                                      repeats)
+        out["best_position_planner_ms"][name] = _median_ms(
+            lambda: BestPositionPlanner(clearance).plan(known_map, position, history), repeats)
+    return out
