@@ -49,6 +49,8 @@ class FrontierAgent:
 
     def observe(self, output: StepOutput, move: Move | None) -> None:
         self._collided = bool(output.collision) and move is not None
+        if move is not None and move is not getattr(self, "_last", None):
+            self.plan = None  # a move of a global plan: its own plan's moves no longer start where the robot is
 
     def act(self, known_map, position) -> Move | None:
         """`known_map()` gives the KnownMap (fetched only when a plan is made)."""

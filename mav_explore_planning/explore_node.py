@@ -40,6 +40,7 @@ from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_reque
 
 PATH_TOPIC, MARKERS_TOPIC, EXPLORE_ACTION = "exploration_path", "exploration_markers", "explore"
 PUBLISH_EVERY = 10  # steps between path, marker and feedback publications
+SERVER_STARTUP_S = 60.0  # how long a mission's first get_action waits for policy_server_node
 
 
 class ServerAgent:
@@ -50,6 +51,7 @@ class ServerAgent:
     def __init__(self, transport, service: str, actor_id: int):
         self.transport, self.service, self.actor_id = transport, service, actor_id
         self.stopped = ""
+        self._asked = False
 
     def observe(self, output, move: Move | None) -> None:
         self._output, self._move = output, move
@@ -58,7 +60,10 @@ class ServerAgent:
         request = GetAction.Request(actor_id=self.actor_id, last_action=-1 if self._move is None else self._move.action,
                                     collision=bool(self._output.collision) and self._move is not None)
         request.submap = local_map_message(self._output, Header(frame_id=FRAME_ID))
-        response = self.transport.call(GetAction, self.service, request)
+        # The first request waits longer: a policy server started beside this node may still be loading torch.
+        response = self.transport.call(GetAction, self.service, request,
+                                       None if self._asked else SERVER_STARTUP_S)
+        self._asked = True
         if response.error:
             raise ValueError(f"policy server '{self.service}': {response.error}")
         return Move(int(response.action), DQN_MOVE_M)

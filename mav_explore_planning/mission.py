@@ -159,7 +159,12 @@ class Mission:
 
     # ---------------------------------------------------------------------------------------------- internals
     def _stuck(self) -> bool:
-        return self.idle_steps >= self.config.stuck_steps or self.collisions_in_a_row >= self.config.stuck_collisions
+        """No discoveries for stuck_steps, or stuck_collisions collisions in a row. An agent flying a plan of its
+        own (frontier) travels without discovering on the way: only collisions count for it (sending it back to
+        a best position whenever it crossed explored space cost the baseline half its coverage)."""
+        if self.collisions_in_a_row >= self.config.stuck_collisions:
+            return True
+        return getattr(self.agent, "plan", None) is None and self.idle_steps >= self.config.stuck_steps
 
     def _plan_globally(self) -> None:
         self.result.planner_calls += 1
