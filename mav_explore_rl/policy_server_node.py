@@ -137,7 +137,9 @@ class PolicyServerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return spin_node(PolicyServerNode, args)
+    # Its construction imports torch and loads the shipped model (seconds on a loaded machine): with signals of
+    # its own, a signal then ends it at once instead of after the loading (see spin_node).
+    return spin_node(PolicyServerNode, args, own_signals=True)
 
 
 if __name__ == "__main__":

@@ -64,7 +64,8 @@ ROS_OWN_PARAMETERS = {"use_sim_time", "start_type_description_service"}
 CONFIG_CHANGES = {"env_node": {"seed": 7, "timeout": 12.5}, "mapper_node": {"seed": 5, "map_period": 0.5},
                   "recorder_node": {"chunk_size": 65536, "compression": "zstd"}, "replay_node": {"rate": 2.5},
                   "trainer_node": {"publish_every": 50, "seed": 3},
-                  "policy_server_node": {"wall_threshold": 200.0, "torch_threads": 2}}
+                  "policy_server_node": {"wall_threshold": 200.0, "torch_threads": 2},
+                  "explore_node": {"max_steps": 1234, "agent": "frontier"}}
 
 
 def call_service(ros, kind, name: str, requests: list, what: str, timeout: float = 20.0) -> list:
@@ -141,7 +142,7 @@ def test_parameters_of_every_node_but_the_mapper_are_read_only(start_node, ros, 
     from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
     from rclpy.parameter import Parameter
     start_node("mapper_node")  # env_node's mapper: without one, its steps wait (and its services with them)
-    for name in ("env_node", "recorder_node", "replay_node", "trainer_node", "policy_server_node"):
+    for name in ("env_node", "recorder_node", "replay_node", "trainer_node", "policy_server_node", "explore_node"):
         process = start_node(name, node_arguments.get(name, []))
         listed = call_service(ros, ListParameters, f"/{name}/list_parameters", [ListParameters.Request()],
                               f"{name}'s parameter names")[0].result.names
