@@ -25,6 +25,7 @@ setup(
     entry_points={
         "console_scripts": [
             "mapper_node = mav_explore_mapper.mapper_node:main",
+            "sim_robot_node = mav_explore_mapper.sim_robot_node:main",
             "env_node = mav_explore_rl.env_node:main",
             "trainer_node = mav_explore_rl.trainer_node:main",
             "policy_server_node = mav_explore_rl.policy_server_node:main",

@@ -2,6 +2,8 @@
 explore_node:
   ros__parameters:
     mapper_namespace: ""          # the mapper_node to explore with ("" = this node's namespace)
+    mode: sim                     # the mapper's mode: sim (a mission resets it) or live (a robot flies its goals)
+    settle_scans: 5               # live: answers without progress after which a move counts as refused
     agent: dqn                    # local agent: dqn (policy_server_node's get_action), frontier, random
     policy_namespace: ""          # where policy_server_node serves get_action (agent dqn)
     global_planner: best-position # none, best-position, frontier (a goal may name another)

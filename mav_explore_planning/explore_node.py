@@ -2,8 +2,9 @@
 way Nav2 serves long-running tasks: other stacks start one with budgets and a global planner, watch its feedback
 (coverage, steps, distance, planner calls, state) and cancel it (the robot stops where it is).
 
-It drives a mapper_node (simulated; each mission starts a new episode of it) lockstep over the mapper's `action`
-/ `step_result` topics, from its own rclpy context like env_node, with a local agent — `dqn` (policy_server_node's
+It drives a mapper_node (mode:=sim: simulated, each mission starts a new episode of it; mode:=live: the mapper
+integrates another stack's scans and odometry and turns each move into a `goal` the robot flies, see
+LiveMissionIO) over the mapper's `action` / `step_result` topics, from its own rclpy context like env_node, with a local agent — `dqn` (policy_server_node's
 `get_action`, given each answer's LocalMap), `frontier` or `random` — and the global planner of
 mav_explore_planning when the agent is stuck. It keeps the mapper's known map from the submaps of the answers
 (mission.SubmapMosaic), and publishes the robot's path (nav_msgs/Path, `exploration_path`) and the frontiers and
@@ -89,10 +90,61 @@ class RosMissionIO:
         return self.mosaic.known_map()
 
 
+class LiveMissionIO(RosMissionIO):
+    """mapper_node in live mode: there is no reset (the mission starts from the mapper's newest answer, one per
+    scan), and a move is a goal the robot's own controller flies. The mapper answers every scan with the step id
+    of the last command; a move is done when the robot is within GOAL_TOLERANCE_M of its goal, or has stopped
+    short (no progress over `settle_scans` answers: it counts as a refused move, a collision)."""
+
+    GOAL_TOLERANCE_M = 0.05
+
+    def __init__(self, transport, resolution: float, settle_scans: int):
+        super().__init__(transport, resolution)
+        self.settle_scans = settle_scans
+
+    def start(self):
+        from mav_explore_mapper.ros_messages import step_output_from_message
+        client = self.transport.connect()
+        client.wait_ready()
+        client.spin_until(lambda: bool(client._results), f"topic '{client.result_topic}' (a scan's answer)", None)
+        newest = client._results[max(client._results)]
+        client.next_step_id = int(newest.step_id) + 1
+        first = step_output_from_message(newest)
+        self.mosaic.paste(first)
+        self._position = np.array(first.pose[:2])
+        return first
+
+    def step(self, action: int, magnitude: float):
+        import dataclasses
+
+        from mav_explore_mapper.commands import ACTION_DIRECTIONS
+        from mav_explore_mapper.ros_messages import step_output_from_message
+        client = self.transport.connect()
+        # The mapper's goal is its pose when the command arrives plus the move: the newest pose it answered with.
+        goal = self._position + ACTION_DIRECTIONS[int(action)] * (magnitude or self.transport.config.step_size)
+        step_id = client.send(action, magnitude)
+        new_voxels, still, last = 0, 0, None
+        while True:
+            output = step_output_from_message(client.wait_result(step_id))
+            self.mosaic.paste(output)
+            new_voxels += output.new_voxels
+            self._position = np.array(output.pose[:2])
+            if np.hypot(*(self._position - goal)) <= self.GOAL_TOLERANCE_M:
+                return dataclasses.replace(output, new_voxels=new_voxels, collision=False)
+            still = still + 1 if last is not None and np.hypot(*(self._position - last)) < 1e-3 else 0
+            if still >= self.settle_scans:
+                return dataclasses.replace(output, new_voxels=new_voxels, collision=True)
+            last = self._position
+
+
 class ExploreNode(Node):
     def __init__(self) -> None:
         super().__init__("explore_node")
         mapper_namespace = declare(self, "mapper_namespace", "", "namespace of the mapper_node to explore with")
+        self.mode = declare(self, "mode", "sim", "the mapper's mode: 'sim' (a mission resets it) or 'live' "
+                            "(another stack's robot flies the mapper's goals)")
+        self.settle_scans = declare(self, "settle_scans", 5, "live mode: answers without progress after which a "
+                                    "move counts as refused", 1, 1000)
         self.agent_name = declare(self, "agent", "dqn", f"local agent: {', '.join(AGENTS)} (dqn: policy_server_node)")
         self.policy_service = namespaced(declare(self, "policy_namespace", "",
                                                  "namespace of policy_server_node (agent dqn)"), "get_action")
@@ -105,6 +157,8 @@ class ExploreNode(Node):
         self.start_on_launch = declare(self, "start_on_launch", False, "run one mission at start, then exit")
         timeout = declare(self, "timeout", 10.0, "seconds to wait for the mapper's or policy server's answers",
                           0.1, 600.0)
+        if self.mode not in ("sim", "live"):
+            raise StartupError(f"parameter 'mode' must be 'sim' or 'live', got '{self.mode}'")
         if self.agent_name not in AGENTS:
             raise StartupError(f"parameter 'agent' must be one of {', '.join(AGENTS)}, got '{self.agent_name}'")
         if self.planner_name != "none" and self.planner_name not in PLANNERS:
@@ -162,7 +216,8 @@ class ExploreNode(Node):
         config = MissionConfig(max_steps=goal.max_steps or self.max_steps,
                                max_distance_m=goal.max_distance_m or float("inf"), stuck_steps=self.stuck_steps,
                                return_home=goal.return_home)
-        self.io = RosMissionIO(self.transport, self.config.resolution)
+        self.io = LiveMissionIO(self.transport, self.config.resolution, self.settle_scans) if self.mode == "live" \
+            else RosMissionIO(self.transport, self.config.resolution)
         first = self.io.start()
         agent = ServerAgent(self.transport, self.policy_service, 0) if self.agent_name == "dqn" else \
             make_agent(self.agent_name, needed, seed=self.seed)

@@ -70,7 +70,8 @@ class RosTransport:
         self._episode_id: int | None = None
         self._services: dict = {}
 
-    def _connect(self):
+    def connect(self):
+        """The MapperClient of this transport's own context (made at the first call)."""
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
@@ -88,7 +89,7 @@ class RosTransport:
 
     def reset(self, seed: int, world: str) -> StepOutput:
         from mav_explore_mapper.ros_messages import step_output_from_message
-        client = self._connect()
+        client = self.connect()
         response = client.reset(seed=seed, world=world)
         if not response.success:
             raise ValueError(f"service '{client.reset_service}' refused the reset: {response.message}")
@@ -112,7 +113,7 @@ class RosTransport:
         """A service call from this transport's own context (its node spins while it waits): the answer, or
         MapperUnavailable naming the service."""
         from mav_explore_mapper.client import MapperUnavailable
-        client = self._connect()
+        client = self.connect()
         if name not in self._services:
             self._services[name] = self._node.create_client(service_type, name)
         service = self._services[name]

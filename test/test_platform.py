@@ -65,7 +65,8 @@ CONFIG_CHANGES = {"env_node": {"seed": 7, "timeout": 12.5}, "mapper_node": {"see
                   "recorder_node": {"chunk_size": 65536, "compression": "zstd"}, "replay_node": {"rate": 2.5},
                   "trainer_node": {"publish_every": 50, "seed": 3},
                   "policy_server_node": {"wall_threshold": 200.0, "torch_threads": 2},
-                  "explore_node": {"max_steps": 1234, "agent": "frontier"}}
+                  "explore_node": {"max_steps": 1234, "agent": "frontier"},
+                  "sim_robot_node": {"speed": 3.0, "seed": 2}}
 
 
 def call_service(ros, kind, name: str, requests: list, what: str, timeout: float = 20.0) -> list:
@@ -142,7 +143,8 @@ def test_parameters_of_every_node_but_the_mapper_are_read_only(start_node, ros, 
     from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
     from rclpy.parameter import Parameter
     start_node("mapper_node")  # env_node's mapper: without one, its steps wait (and its services with them)
-    for name in ("env_node", "recorder_node", "replay_node", "trainer_node", "policy_server_node", "explore_node"):
+    for name in ("env_node", "recorder_node", "replay_node", "trainer_node", "policy_server_node", "explore_node",
+                 "sim_robot_node"):
         process = start_node(name, node_arguments.get(name, []))
         listed = call_service(ros, ListParameters, f"/{name}/list_parameters", [ListParameters.Request()],
                               f"{name}'s parameter names")[0].result.names
