@@ -83,6 +83,7 @@ def run(args) -> int:
         finally:
             for process in reversed(helpers):
                 process.stop(timeout=10.0)
+    exit_codes = {process.name: process.proc.returncode for process in helpers}
     # What happened, from the bag (the recorder has stopped, so it is whole): every answer of the mapper, and
     # the last map it published.
     results, maps = [], []
@@ -109,11 +110,11 @@ def run(args) -> int:
                "steps_to_90": int(reached[0]) if reached.size else None,
                "collisions": int(sum(r.collision for r in results)), "wall_s": round(time.monotonic() - started, 1),
                "pictures": [str(args.output / "coverage.png"), str(args.output / "trajectory.png")],
-               "bag": str(bag), "bag_healthy": healthy, "bag_topics": contents["topics"]}
+               "bag": str(bag), "bag_healthy": healthy, "bag_topics": contents["topics"], "exit_codes": exit_codes}
     (args.output / "summary.json").write_text(json.dumps(summary, indent=2))
     for line in report:
         print(line)
     print(f"replay it: replay_node --ros-args -p bag:={bag}   or: mav-explore bag export {bag}")
     print(f"demo: {label} on {args.world.split('/')[-1]}: coverage {coverage[-1]:.3f} after {len(results) - 1} "
           f"steps (mission ended: {ended or 'not reported'}), {summary['collisions']} collisions, {summary['wall_s']} s")
-    return 0 if healthy else 1
+    return 0 if healthy and not any(exit_codes.values()) else 1

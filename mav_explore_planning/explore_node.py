@@ -1,6 +1,7 @@
 """explore_node: whole exploration missions over ROS, as a ROS action (`explore`, mav_explore_msgs/Explore), the
 way Nav2 serves long-running tasks: other stacks start one with budgets and a global planner, watch its feedback
-(coverage, steps, distance, planner calls, state) and cancel it (the robot stops where it is).
+(coverage, steps, distance, planner calls, state) and cancel it (the robot stops where it is); the service
+`pause_exploration` (std_srvs/SetBool) pauses a mission and resumes it.
 
 It drives a mapper_node (mode:=sim: simulated, each mission starts a new episode of it; mode:=live: the mapper
 integrates another stack's scans and odometry and turns each move into a `goal` the robot flies, see
@@ -24,6 +25,7 @@ from nav_msgs.msg import Path
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.node import Node
 from std_msgs.msg import ColorRGBA, Header
+from std_srvs.srv import SetBool
 from visualization_msgs.msg import Marker, MarkerArray
 
 from mav_explore_mapper.client import MapperUnavailable
@@ -39,7 +41,8 @@ from mav_explore_planning.planners import PLANNERS, make_planner
 from mav_explore_ros.names import namespaced
 from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
 
-PATH_TOPIC, MARKERS_TOPIC, EXPLORE_ACTION = "exploration_path", "exploration_markers", "explore"
+PATH_TOPIC, MARKERS_TOPIC, EXPLORE_ACTION, PAUSE_SERVICE = ("exploration_path", "exploration_markers", "explore",
+                                                            "pause_exploration")
 PUBLISH_EVERY = 10  # steps between path, marker and feedback publications
 SERVER_STARTUP_S = 60.0  # how long a mission's first get_action waits for policy_server_node
 
@@ -174,9 +177,11 @@ class ExploreNode(Node):
         self.goal_handle = None
         self._finished = None  # the result future of the running mission
         self._server = ActionServer(self, Explore, EXPLORE_ACTION, execute_callback=self._execute,
-                                    goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT)
+                                    goal_callback=self._on_goal, cancel_callback=self._on_cancel)
         self._timer = self.create_timer(0.0, self._tick)
         self._timer.cancel()
+        self.paused = False
+        self.create_service(SetBool, PAUSE_SERVICE, self._on_pause)
         if self.start_on_launch:
             self._launch_timer = self.create_timer(0.0, self._launch)
 
@@ -190,6 +195,10 @@ class ExploreNode(Node):
             self.get_logger().warning(f"goal refused: unknown global planner '{planner}'")
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
+
+    def _on_cancel(self, goal_handle) -> CancelResponse:
+        self._timer.reset()  # a paused mission's tick must run to see the cancel
+        return CancelResponse.ACCEPT
 
     def _launch(self) -> None:
         self._launch_timer.cancel()
@@ -225,7 +234,8 @@ class ExploreNode(Node):
         self.goal_handle = goal_handle
         self.get_logger().info(f"mission started: agent {self.agent_name}, global planner {planner_name}, "
                                f"budget {config.max_steps} steps")
-        self._timer.reset()
+        if not self.paused:
+            self._timer.reset()
 
     def _tick(self) -> None:
         mission = self.mission
@@ -233,6 +243,9 @@ class ExploreNode(Node):
             return
         if self.goal_handle is not None and self.goal_handle.is_cancel_requested:
             return self._end("cancelled")
+        if self.paused:
+            self._timer.cancel()  # resumed by the pause service
+            return
         try:
             mission.step()
         except (MapperUnavailable, ValueError, CommandError) as exc:
@@ -262,6 +275,17 @@ class ExploreNode(Node):
             self.context.try_shutdown()  # the demo's mission is over: main() cleans up
         self.goal_handle = None
 
+    def _on_pause(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        """data true: the running mission holds the robot where it is (no command is sent); false: it goes on."""
+        self.paused = bool(request.data)
+        if self.mission is not None:
+            self._publish(self.mission)
+            self._timer.reset()  # a pause takes effect at the next tick, between two moves
+        response.success = True
+        response.message = ("paused" if self.paused else "running") if self.mission is not None else \
+            f"no mission running; the next one starts {'paused' if self.paused else 'running'}"
+        return response
+
     # ------------------------------------------------------------------------------------------- publishing
     def _publish(self, mission: Mission) -> None:
         header = Header(stamp=self.get_clock().now().to_msg(), frame_id=FRAME_ID)
@@ -271,7 +295,8 @@ class ExploreNode(Node):
         self.path_pub.publish(path)
         self.markers_pub.publish(self._markers(mission, header))
         if self.goal_handle is not None:
-            state = "local" if mission.plan is None else ("home" if mission.plan.kind == "home" else "global")
+            state = "paused" if self.paused else "local" if mission.plan is None else \
+                ("home" if mission.plan.kind == "home" else "global")
             self.goal_handle.publish_feedback(Explore.Feedback(
                 state=state, coverage=float(r.coverage[-1]), steps=r.steps, distance_m=r.distance_m,
                 collisions=r.collisions, planner_calls=r.planner_calls))

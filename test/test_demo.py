@@ -18,6 +18,7 @@ def test_the_demo_explores_a_real_map_over_ros_and_records_it(tmp_path):
     assert 0.0 < summary["final_coverage"] <= 1.0 and summary["bag_healthy"]
     assert summary["bag_topics"]["/step_result"]["count"] >= 151
     assert summary["bag_topics"]["/action"]["count"] == 150
+    assert set(summary["exit_codes"].values()) == {0}, summary["exit_codes"]  # explore_node ended by itself
     assert "coverage" in result.stdout.splitlines()[-1] and "dqn + best-position" in result.stdout
     for picture in ("coverage.png", "trajectory.png"):
         assert (tmp_path / picture).read_bytes()[:4] == b"\x89PNG"

@@ -95,6 +95,36 @@ def test_a_cancelled_mission_stops_where_it_is(start_node, ros, explore_client):
     assert not unknown.accepted
 
 
+def test_a_paused_mission_holds_and_resumes(start_node, ros, explore_client):
+    from mav_explore_msgs.msg import StepResult
+    from std_srvs.srv import SetBool
+
+    from mav_explore_mapper.interface import LOCKSTEP_QOS
+    processes = [start_node("mapper_node", ["-p", "world:=rooms:seed=2"]),
+                 start_node("explore_node", ["-p", "agent:=frontier"])]
+    feedback, answers = [], []
+    handle = send(ros, explore_client, feedback, max_steps=400, global_planner="none")
+    wait_until(lambda: feedback and feedback[-1].steps >= 20, TIMEOUT_S, "20 steps of feedback", spin_node=ros)
+    pause = ros.create_client(SetBool, "pause_exploration")
+
+    def ask(paused: bool):
+        future = pause.call_async(SetBool.Request(data=paused))
+        wait_until(future.done, TIMEOUT_S, "the pause service's answer", spin_node=ros)
+        return future.result()
+    assert ask(True).message == "paused"
+    wait_until(lambda: feedback[-1].state == "paused", TIMEOUT_S, "feedback saying paused", spin_node=ros)
+    subscription = ros.create_subscription(StepResult, "step_result", answers.append, LOCKSTEP_QOS)
+    wait_until(lambda: subscription.get_publisher_count() > 0, TIMEOUT_S, "the mapper's step_result", spin_node=ros)
+    held = feedback[-1].steps
+    assert ask(True).message == "paused"  # a round trip through explore_node's executor: it is alive, and
+    assert not answers and feedback[-1].steps == held  # no command was sent meanwhile
+    assert ask(False).message == "running"
+    answer = result_of(ros, handle, processes[1])
+    assert answer.result.steps == 400 and answer.result.end_reason == "step_budget" and answers
+    ros.destroy_subscription(subscription)
+    ros.destroy_client(pause)
+
+
 def test_the_launch_mission_runs_to_its_end_and_the_node_exits_by_itself(start_node, ros):
     mapper = start_node("mapper_node", ["-p", "world:=rooms:seed=2"])
     explorer = start_node("explore_node", ["-p", "agent:=frontier", "-p", "start_on_launch:=true", "-p",

@@ -79,8 +79,20 @@ class ActionClients:
                 client.remove_pending_request(future)
                 assert time.monotonic() < deadline, "get_action never answered"
 
-    def ask(self, requests: list, what: str = "get_action answers") -> list:
-        futures = [self.clients[k % len(self.clients)].call_async(r) for k, r in enumerate(requests)]
+    def ask(self, requests: list, what: str = "get_action answers", resend: bool = False) -> list:
+        """The answers; with `resend` (idempotent requests only: an observation, not a submap that joins a frame
+        stack), a request unanswered for RESEND_S is sent again, as a reply can be lost on a loaded machine."""
+        clients = [self.clients[k % len(self.clients)] for k in range(len(requests))]
+        futures = [client.call_async(r) for client, r in zip(clients, requests)]
+        deadline = time.monotonic() + 30
+        while resend and not all(f.done() for f in futures) and time.monotonic() < deadline:
+            again = time.monotonic() + self.RESEND_S
+            wait_until(lambda: all(f.done() for f in futures) or time.monotonic() > again, 30, what,
+                       spin_node=self.ros)
+            for k, future in enumerate(futures):
+                if not future.done():
+                    clients[k].remove_pending_request(future)
+                    futures[k] = clients[k].call_async(requests[k])
         wait_until(lambda: all(f.done() for f in futures), 30, what, spin_node=self.ros)
         return [f.result() for f in futures]
 
@@ -153,7 +165,7 @@ def test_four_processes_learn_over_ros_and_exit_cleanly(start_node, ros, owned, 
     assert actor == {0} and [b.sequence for b in batches] == list(range(batches[0].sequence,
                                                                          batches[0].sequence + len(batches)))
     clients = ActionClients(ros)
-    answer = clients.ask([observation_request(np.zeros(OBSERVATION_SIZE))])[0]
+    answer = clients.ask([observation_request(np.zeros(OBSERVATION_SIZE))], resend=True)[0]
     clients.close()
     assert answer.error == "" and answer.policy_version >= max(served())
     for process in reversed(processes):
