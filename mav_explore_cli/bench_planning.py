@@ -54,8 +54,10 @@ def planning(steps: int) -> dict:
         world, mapper, known, position = _explored(width, height)
         output = mapper.reset(seed=0, spawn=tuple(position))
 
+        here = np.array(output.pose[:2]) - mapper.map.origin  # the submap is cut around a grid position
+
         def decide():
-            esdf, occupancy, _ = mapper.map.submap(mapper._position)
+            esdf, occupancy, _ = mapper.map.submap(here)
             server.act(np.tile(observation_frame(esdf, occupancy, output.max_distance), (4, 1, 1)), 0, False)
         decide()
         out["dqn_decision_ms"][name] = _median_ms(decide, max(20, steps))

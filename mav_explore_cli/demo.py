@@ -43,14 +43,14 @@ def run(args) -> int:
     from rclpy.serialization import deserialize_message
 
     from mav_explore_bag.reader import BagReader, check
-    from mav_explore_cli import plots
+    from mav_explore_cli import evaluate, plots
     from mav_explore_cli.processes import NodeProcess, mapper_session
     from mav_explore_mapper.ros_messages import occupancy_from_grid_message
     from mav_explore_mapper.worlds import make_world
 
     args.output.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    label = args.agent if args.global_planner == "none" else f"{args.agent} + {args.global_planner}"
+    label = evaluate.label(args.agent, args.global_planner)
     print(f"demo: {label} explores '{args.world}' over ROS, at most {args.steps} steps")
     bag, logs = args.output / "bag", args.output / "logs"
     for old in (bag, logs):  # keep only this run's bag and logs

@@ -53,12 +53,12 @@ def run(args) -> int:
     if args.episodes < 1 or args.max_steps < 1:
         print("mav-explore evaluate: --episodes and --max-steps must be >= 1")
         return 2
-    model = None
+    model = policy = None
     if args.agent == "dqn":
         from mav_explore_rl.policy import DEFAULT_MODEL, PolicyError, load_policy
         model = args.model or DEFAULT_MODEL
         try:
-            load_policy(model)  # a model that cannot serve fails before any episode, naming the file
+            policy = load_policy(model)  # once: a model that cannot serve fails before any episode, naming it
         except PolicyError as exc:
             print(f"mav-explore evaluate: {exc}")
             return 2
@@ -76,7 +76,7 @@ def run(args) -> int:
     for spec, seed in bar:
         bar.set_postfix_str(spec if len(spec) < 40 else "..." + spec[-37:])
         entry, path, known = evaluation.run_episode(worlds[spec], args.agent, args.global_planner, seed, mission,
-                                                    model, config)
+                                                    policy, config)
         episodes.append(entry)
         paths.append((path, known))
     result = {"agent": args.agent, "global_planner": args.global_planner, "model": str(model) if model else None,
@@ -98,6 +98,10 @@ def world_name(spec: str) -> str:
     return spec
 
 
+def _file(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")
+
+
 def draw(folder: Path, result: dict, worlds: dict, paths: list) -> None:
     """Coverage curves of every agent evaluated into `folder` so far (curves.json keeps them), and one
     trajectory per episode of this run over its final known map."""
@@ -112,11 +116,10 @@ def draw(folder: Path, result: dict, worlds: dict, paths: list) -> None:
         curves.setdefault(world_name(entry["world"]), {})[f"{name} (seed {entry['seed']})"] = entry["coverage"]
     store.write_text(json.dumps(curves) + "\n")
     for world, lines in curves.items():
-        file = re.sub(r"[^A-Za-z0-9]+", "_", world).strip("_")
-        plots.coverage_plot({k: np.array(v) for k, v in sorted(lines.items())}, folder / f"coverage_{file}.png",
+        plots.coverage_plot({k: np.array(v) for k, v in sorted(lines.items())}, folder / f"coverage_{_file(world)}.png",
                             title=f"Coverage on {world}")
     for entry, (path, known) in zip(result["episodes"], paths):
-        file = re.sub(r"[^A-Za-z0-9]+", "_", f"{world_name(entry['world'])}_{name}_{entry['seed']}").strip("_")
+        file = _file(f"{world_name(entry['world'])}_{name}_{entry['seed']}")
         plots.trajectory_plot(worlds[entry["world"]], known.grid, known.origin, known.resolution, np.array(path),
                               folder / f"trajectory_{file}.png",
                               title=f"{name} on {world_name(entry['world'])}: coverage {entry['final_coverage']:.2f} "

@@ -96,6 +96,11 @@ class MapperClient:
         self._action_pub.publish(ActionCommand(step_id=step_id, action=int(action), magnitude=float(magnitude)))
         return step_id
 
+    def newest_result(self, timeout: float | None = None) -> StepResult:
+        """The answer of the highest step id received, once there is one (a live mapper answers every scan)."""
+        self.spin_until(lambda: bool(self._results), f"topic '{self.result_topic}'", timeout)
+        return self._results[max(self._results)]
+
     def wait_result(self, step_id: int, timeout: float | None = None) -> StepResult:
         self.spin_until(lambda: step_id in self._results, f"topic '{self.result_topic}' for step {step_id}",
                          timeout)

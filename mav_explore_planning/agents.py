@@ -12,7 +12,6 @@ it has no move left to make, with the reason in `stopped`.
 """
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
@@ -30,6 +29,7 @@ class RandomAgent:
     def __init__(self, seed: int = 0):
         self.rng = np.random.default_rng(seed)
         self.stopped = ""
+        self._refused = -1
 
     def observe(self, output: StepOutput, move: Move | None) -> None:
         self._refused = move.action if move is not None and output.collision else -1
@@ -46,10 +46,13 @@ class FrontierAgent:
         self.plan = None
         self.stopped = ""
         self.planner_calls = 0
+        self._last: Move | None = None  # the move it gave last, and where from
+        self._from = None
+        self._collided = False
 
     def observe(self, output: StepOutput, move: Move | None) -> None:
         self._collided = bool(output.collision) and move is not None
-        if move is not None and move is not getattr(self, "_last", None):
+        if move is not None and move is not self._last:
             self.plan = None  # a move of a global plan: its own plan's moves no longer start where the robot is
 
     def act(self, known_map, position) -> Move | None:
@@ -72,14 +75,12 @@ class FrontierAgent:
 class DQNAgent:
     name = "dqn"
 
-    def __init__(self, model: Path, wall_threshold: float | None = None):
-        from mav_explore_rl.policy import PolicyError, PolicyServer, load_policy
-        policy = load_policy(Path(model))
+    def __init__(self, policy):
+        """`policy`: a LoadedPolicy (mav_explore_rl.policy.load_policy), loaded once for many missions."""
+        from mav_explore_rl.policy import PolicyServer
         channels, size = policy.shape
-        kwargs = {} if wall_threshold is None else {"wall_threshold": wall_threshold}
-        self.server = PolicyServer(frames=channels // 2, size=size, **kwargs)
+        self.server = PolicyServer(frames=channels // 2, size=size)
         self.server.accept(policy)
-        self._error = PolicyError
         self.stopped = ""
         self._last_action, self._collision = -1, False
 
@@ -91,20 +92,22 @@ class DQNAgent:
                                                 self._last_action, self._collision)
 
     def act(self, known_map, position) -> Move:
+        from mav_explore_rl.policy import PolicyError
         answer = self.server.act(self._observation, self._last_action, self._collision)
         if answer.error:
-            raise self._error(answer.error)
+            raise PolicyError(answer.error)
         return Move(answer.action, DQN_MOVE_M)
 
 
-def make_agent(name: str, needed_clearance: float, model: Path | None = None, seed: int = 0):
+def make_agent(name: str, needed_clearance: float, policy=None, seed: int = 0):
+    """`policy`: the dqn agent's LoadedPolicy."""
     if name == "random":
         return RandomAgent(seed)
     if name == "frontier":
         return FrontierAgent(FrontierPlanner(needed_clearance))
     if name == "dqn":
-        if model is None:
-            raise ValueError("the dqn agent needs a model (a model.pt of mav-explore train)")
-        return DQNAgent(model)
+        if policy is None:
+            raise ValueError("the dqn agent needs a policy (load_policy of a model.pt of mav-explore train)")
+        return DQNAgent(policy)
     raise ValueError(f"unknown agent '{name}' ({', '.join(AGENTS)})")
 

@@ -12,7 +12,7 @@ from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, make_world
 from mav_explore_planning.agents import make_agent
 from mav_explore_planning.mission import Mission, MissionConfig, SimulatedIO
-from mav_explore_planning.planners import KnownMap, make_planner
+from mav_explore_planning.planners import KnownMap, make_planner, planning_clearance
 
 # The shared maps lie beside the repository; commands run from the repository root (as the Makefile does).
 SHARED_MAPS = (Path.cwd().parent / "shared" / "maps").resolve()
@@ -30,26 +30,20 @@ def load_worlds(specs: list[str], resolution: float) -> dict[str, World]:
     return {spec: make_world(spec, resolution) for spec in specs}
 
 
-def planning_clearance(config: MapperConfig) -> float:
-    """What plans keep from known obstacles: the robot's radius (known walls are thicker than true ones, and the
-    mapper checks radius + margin against the true world; see lattice.py)."""
-    return config.robot_radius
-
-
 def steps_to(coverage: list[float], level: float) -> int | None:
     reached = np.nonzero(np.asarray(coverage) >= level)[0]
     return int(reached[0]) if reached.size else None
 
 
 def run_episode(world: World, agent_name: str, planner_name: str, seed: int, mission: MissionConfig,
-                model: Path | None = None, mapper_config: MapperConfig | None = None) -> tuple[dict, list, KnownMap]:
+                policy=None, mapper_config: MapperConfig | None = None) -> tuple[dict, list, KnownMap]:
     """(the episode's entry of the evaluation JSON, the robot's path, the known map at the end) of one mission
     from a seeded spawn."""
     config = mapper_config or MapperConfig()
     needed = planning_clearance(config)
     mapper = SimulatedMapper(config)
     first = mapper.reset(seed=seed, world=world)
-    agent = make_agent(agent_name, needed, model, seed)
+    agent = make_agent(agent_name, needed, policy, seed)
     run = Mission(SimulatedIO(mapper), agent, make_planner(planner_name, needed), mission, first, needed)
     result = run.run()
     entry = {"world": world.spec, "seed": seed, "coverage": [round(float(c), 5) for c in result.coverage],

@@ -29,15 +29,15 @@ from std_srvs.srv import SetBool
 from visualization_msgs.msg import Marker, MarkerArray
 
 from mav_explore_mapper.client import MapperUnavailable
-from mav_explore_mapper.commands import CommandError
+from mav_explore_mapper.commands import CommandError, move_length
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.interface import FRAME_ID
-from mav_explore_mapper.ros_messages import local_map_message, pose_message
+from mav_explore_mapper.ros_messages import local_map_message, pose_message, step_output_from_message
 from mav_explore_planning.agents import AGENTS, DQN_MOVE_M, make_agent
 from mav_explore_planning.frontiers import frontier_mask
 from mav_explore_planning.lattice import Move, moved
-from mav_explore_planning.mission import Mission, MissionConfig, SubmapMosaic
-from mav_explore_planning.planners import PLANNERS, make_planner
+from mav_explore_planning.mission import FlownMove, Mission, MissionConfig, SubmapMosaic
+from mav_explore_planning.planners import PLANNERS, make_planner, planning_clearance
 from mav_explore_ros.names import namespaced
 from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
 
@@ -96,8 +96,8 @@ class RosMissionIO:
 class LiveMissionIO(RosMissionIO):
     """mapper_node in live mode: there is no reset (the mission starts from the mapper's newest answer, one per
     scan), and a move is a goal the robot's own controller flies. The mapper answers every scan with the step id
-    of the last command; a move is done when the robot is within GOAL_TOLERANCE_M of its goal, or has stopped
-    short (no progress over `settle_scans` answers: it counts as a refused move, a collision)."""
+    of the last command, until the move is over (mission.FlownMove: within GOAL_TOLERANCE_M of its goal, or
+    stopped short for `settle_scans` answers)."""
 
     GOAL_TOLERANCE_M = 0.05
 
@@ -106,38 +106,28 @@ class LiveMissionIO(RosMissionIO):
         self.settle_scans = settle_scans
 
     def start(self):
-        from mav_explore_mapper.ros_messages import step_output_from_message
         client = self.transport.connect()
         client.wait_ready()
-        client.spin_until(lambda: bool(client._results), f"topic '{client.result_topic}' (a scan's answer)", None)
-        newest = client._results[max(client._results)]
+        newest = client.newest_result()
         client.next_step_id = int(newest.step_id) + 1
         first = step_output_from_message(newest)
         self.mosaic.paste(first)
-        self._position = np.array(first.pose[:2])
+        self._position = first.pose[:2]
         return first
 
     def step(self, action: int, magnitude: float):
-        import dataclasses
-
-        from mav_explore_mapper.commands import ACTION_DIRECTIONS
-        from mav_explore_mapper.ros_messages import step_output_from_message
         client = self.transport.connect()
         # The mapper's goal is its pose when the command arrives plus the move: the newest pose it answered with.
-        goal = self._position + ACTION_DIRECTIONS[int(action)] * (magnitude or self.transport.config.step_size)
+        move = FlownMove(self._position, action, move_length(self.transport.config, action, magnitude),
+                         self.GOAL_TOLERANCE_M, self.settle_scans)
         step_id = client.send(action, magnitude)
-        new_voxels, still, last = 0, 0, None
         while True:
             output = step_output_from_message(client.wait_result(step_id))
             self.mosaic.paste(output)
-            new_voxels += output.new_voxels
-            self._position = np.array(output.pose[:2])
-            if np.hypot(*(self._position - goal)) <= self.GOAL_TOLERANCE_M:
-                return dataclasses.replace(output, new_voxels=new_voxels, collision=False)
-            still = still + 1 if last is not None and np.hypot(*(self._position - last)) < 1e-3 else 0
-            if still >= self.settle_scans:
-                return dataclasses.replace(output, new_voxels=new_voxels, collision=True)
-            last = self._position
+            self._position = output.pose[:2]
+            answer = move.report(output)
+            if answer is not None:
+                return answer
 
 
 class ExploreNode(Node):
@@ -220,7 +210,7 @@ class ExploreNode(Node):
         return await self._finished
 
     def _begin(self, goal_handle, goal) -> None:
-        needed = self.config.robot_radius  # planning_clearance (see mav_explore_planning/lattice.py)
+        needed = planning_clearance(self.config)
         planner_name = goal.global_planner or self.planner_name
         config = MissionConfig(max_steps=goal.max_steps or self.max_steps,
                                max_distance_m=goal.max_distance_m or float("inf"), stuck_steps=self.stuck_steps,

@@ -34,9 +34,10 @@ from mav_explore_mapper.raycast import path_clearance
 SPACING_M = 0.1
 SAMPLE_EVERY_M = 0.05
 ESCAPE_M = 1.0
-# Lattice steps of each action (rows = +y, columns = +x), in the order of mav_explore_mapper.commands.
-STEP_ROWS = np.array([1, -1, 0, 0])
-STEP_COLS = np.array([0, 0, 1, -1])
+# Lattice steps of each action (rows = +y, columns = +x): the mapper's action directions (numba takes these
+# module arrays as constants).
+STEP_COLS = ACTION_DIRECTIONS[:, 0].astype(np.int64)
+STEP_ROWS = ACTION_DIRECTIONS[:, 1].astype(np.int64)
 REVERSE = (1, 0, 3, 2)
 
 
@@ -79,8 +80,7 @@ def _move_allowed(clearance, free, cell, x, y, a, spacing, needed, samples, esca
     """Whether the lattice move from (x, y) in direction `a` is safe; within the escape window (escape True) a
     node without the clearance may also be left by a move that stays in free cells, touches no obstacle and
     gains clearance."""
-    dx, dy = (0.0, 0.0, 1.0, -1.0), (1.0, -1.0, 0.0, 0.0)
-    ex, ey = x + dx[a] * spacing, y + dy[a] * spacing
+    ex, ey = x + STEP_COLS[a] * spacing, y + STEP_ROWS[a] * spacing
     if _safe(clearance, free, cell, x, y, ex, ey, samples, needed):
         return True
     if not escape:
@@ -97,7 +97,6 @@ def _search(clearance, free, cell, ax, ay, spacing, i0, j0, rows, cols, needed, 
     than the start (its flat index) or the end of the reachable lattice (-1). Fills `steps` (-1: not reached)
     and `entered_by` (the action entering a node on a shortest path)."""
     queue = np.empty(rows * cols, dtype=np.int64)
-    di, dj = (1, -1, 0, 0), (0, 0, 1, -1)
     steps[i0, j0] = 0
     queue[0] = i0 * cols + j0
     head, tail = 0, 1
@@ -110,7 +109,7 @@ def _search(clearance, free, cell, ax, ay, spacing, i0, j0, rows, cols, needed, 
         x, y = ax + (j - j0) * spacing, ay + (i - i0) * spacing
         escape = abs(i - i0) <= escape_nodes and abs(j - j0) <= escape_nodes
         for a in range(4):
-            ni, nj = i + di[a], j + dj[a]
+            ni, nj = i + STEP_ROWS[a], j + STEP_COLS[a]
             if ni < 0 or nj < 0 or ni >= rows or nj >= cols or steps[ni, nj] >= 0 or blocked[a, i, j]:
                 continue
             if _move_allowed(clearance, free, cell, x, y, a, spacing, needed, samples, escape):

@@ -14,13 +14,14 @@ simulated mapper in-process (SimulatedIO), or mapper_node over ROS (explore_node
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from mav_explore_mapper.commands import StepOutput
+from mav_explore_mapper.commands import ACTION_DIRECTIONS, StepOutput
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_planning.agents import FrontierAgent
 from mav_explore_planning.lattice import Move
@@ -106,6 +107,28 @@ class SubmapMosaic:
         return KnownMap(self.grid, (float(self.origin[0]), float(self.origin[1])), self.resolution)
 
 
+class FlownMove:
+    """A move flown by a robot's own controller (live mode), followed through the positions the mapper reports:
+    arrived within `tolerance` of the goal, or stopped short (no progress over `settle` reports: the controller
+    refused the rest, which counts as a collision). New voxels add up over the reports."""
+
+    def __init__(self, start, action: int, length: float, tolerance: float, settle: int):
+        self.goal = np.asarray(start, dtype=np.float64) + ACTION_DIRECTIONS[int(action)] * length
+        self.tolerance, self.settle = tolerance, settle
+        self.new_voxels, self._still, self._last = 0, 0, None
+
+    def report(self, output: StepOutput) -> StepOutput | None:
+        """The move's answer once it is over (collision set when stopped short), else None."""
+        self.new_voxels += output.new_voxels
+        position = np.array(output.pose[:2])
+        arrived = np.hypot(*(position - self.goal)) <= self.tolerance
+        moved = self._last is None or np.hypot(*(position - self._last)) >= 1e-3
+        self._still, self._last = 0 if moved else self._still + 1, position
+        if arrived or self._still >= self.settle:
+            return dataclasses.replace(output, new_voxels=self.new_voxels, collision=not arrived)
+        return None
+
+
 class Mission:
     def __init__(self, io, agent, planner: FrontierPlanner | None, config: MissionConfig, first: StepOutput,
                  needed_clearance: float):
@@ -117,7 +140,10 @@ class Mission:
         self.plan: Plan | None = None
         self.history: list[tuple[float, float, int]] = []
         self.idle_steps = self.collisions_in_a_row = 0
-        self._agent_planner_calls = 0
+        # An agent that plans itself (frontier) travels without discovering, checks the frontiers itself, and
+        # counts its plans in the mission's planner calls.
+        self._agent_plans = isinstance(agent, FrontierAgent)
+        self._global_planner_calls = 0
         self.agent.observe(first, None)
 
     @property
@@ -145,9 +171,7 @@ class Mission:
             started = time.perf_counter()
             move = self.agent.act(self.io.known_map, self.position)
             self.result.decision_ms.append((time.perf_counter() - started) * 1e3)
-            calls = getattr(self.agent, "planner_calls", 0)  # an agent that plans (frontier) counts its plans
-            self.result.planner_calls += calls - self._agent_planner_calls
-            self._agent_planner_calls = calls
+            self._count_planner_calls()
             if move is None:
                 self._end(self.agent.stopped or NO_REACHABLE_FRONTIER)
                 return
@@ -164,10 +188,14 @@ class Mission:
         a best position whenever it crossed explored space cost the baseline half its coverage)."""
         if self.collisions_in_a_row >= self.config.stuck_collisions:
             return True
-        return getattr(self.agent, "plan", None) is None and self.idle_steps >= self.config.stuck_steps
+        return not self._agent_plans and self.idle_steps >= self.config.stuck_steps
+
+    def _count_planner_calls(self) -> None:
+        self.result.planner_calls = self._global_planner_calls + (self.agent.planner_calls if self._agent_plans else 0)
 
     def _plan_globally(self) -> None:
-        self.result.planner_calls += 1
+        self._global_planner_calls += 1
+        self._count_planner_calls()
         self.plan, reason = self.planner.plan(self.io.known_map(), self.position, self.history)
         if self.plan is None:
             self._end(reason)
@@ -207,7 +235,7 @@ class Mission:
             self._end(STEP_BUDGET, home=False)
         elif r.distance_m >= c.max_distance_m:
             self._end(DISTANCE_BUDGET, home=False)
-        elif self.plan is None and not isinstance(self.agent, FrontierAgent) and r.steps % c.check_every == 0:
+        elif self.plan is None and not self._agent_plans and r.steps % c.check_every == 0:
             plan, reason = self.checker.plan(self.io.known_map(), self.position)
             if plan is None:
                 self._end(reason)

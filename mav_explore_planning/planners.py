@@ -13,7 +13,7 @@ but every one was looked at twice without being explored: not complete, and said
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,7 +30,7 @@ class Plan:
     moves: list[Move]
     goal: np.ndarray  # world x, y
     kind: str         # "frontier", "best-position" or "home"
-    frontier: bool = field(default=False)  # the goal looks at a frontier (arriving counts an attempt)
+    frontier: bool = False  # the goal looks at a frontier (arriving counts an attempt)
 
 
 @dataclass(frozen=True)
@@ -141,6 +141,12 @@ class BestPositionPlanner(FrontierPlanner):
 
 
 PLANNERS = {"frontier": FrontierPlanner, "best-position": BestPositionPlanner}
+
+
+def planning_clearance(config) -> float:
+    """What plans keep from known obstacles (a MapperConfig's robot): its radius. Known walls are thicker than
+    true ones, and the mapper checks radius + margin against the true world (see lattice.py)."""
+    return config.robot_radius
 
 
 def make_planner(name: str, needed_clearance: float) -> FrontierPlanner | None:

@@ -199,7 +199,7 @@ class Trainer:
 
     # ------------------------------------------------------------------------------------------- training
     def run(self) -> dict:
-        run, learner, c = self.run_config, self.learner, self.config
+        run, learner = self.run_config, self.learner
         # In-process environments by default: with 2 cores the learner's two torch threads and the workers fight
         # for them (thesis preset, 2 environments: ~290 steps/s async against ~400 in process).
         vector_env = gym.vector.AsyncVectorEnv if run.vector == "async" else gym.vector.SyncVectorEnv

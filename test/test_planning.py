@@ -7,17 +7,18 @@ import pytest
 
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 from mav_explore_mapper.commands import ACTION_DIRECTIONS
+from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, close_with_frame, make_world
 from mav_explore_planning.agents import FrontierAgent, RandomAgent
 from mav_explore_planning.frontiers import FrontierMemory, frontier_mask
 from mav_explore_planning.lattice import MoveLattice
-from mav_explore_planning.mission import STEP_BUDGET, Mission, MissionConfig, SimulatedIO
+from mav_explore_planning.mission import STEP_BUDGET, FlownMove, Mission, MissionConfig, SimulatedIO
 from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, ONLY_BLACKLISTED_FRONTIERS, BestPositionPlanner, \
-    FrontierPlanner, KnownMap
+    FrontierPlanner, KnownMap, planning_clearance
 
 RES = 0.2
-RADIUS = 0.3  # what the planners keep from known obstacles (evaluation.planning_clearance)
+RADIUS = planning_clearance(MapperConfig())  # what the planners keep from known obstacles: 0.3 m
 
 
 def door_map() -> np.ndarray:
@@ -160,9 +161,11 @@ def test_the_best_position_is_reached_without_collisions():
 
 
 def test_the_frontier_baseline_explores_a_rooms_world_to_95_percent():
-    mission, result, _ = run_mission(make_world("rooms:seed=7"), FrontierAgent(FrontierPlanner(RADIUS)),
-                                     config=MissionConfig(max_steps=3000), spawn=None)
+    agent = FrontierAgent(FrontierPlanner(RADIUS))
+    mission, result, _ = run_mission(make_world("rooms:seed=7"), agent, config=MissionConfig(max_steps=3000),
+                                     spawn=None)
     assert result.coverage[-1] >= 0.95
+    assert result.planner_calls == agent.planner_calls > 10  # its own plans count as the mission's
     assert result.end_reason != STEP_BUDGET
     assert np.all(np.diff(result.coverage) >= 0)
 
@@ -186,3 +189,21 @@ def test_missions_are_deterministic():
 def test_mission_settings_are_checked(setting):
     with pytest.raises(ValueError, match=setting):
         MissionConfig(**{setting: 0})
+
+
+def flown(output, x: float, y: float, new_voxels: int = 1):
+    import dataclasses
+    return dataclasses.replace(output, pose=(x, y, 0.0), new_voxels=new_voxels, collision=False)
+
+
+def test_a_move_flown_by_a_robots_controller_ends_at_its_goal_or_when_it_stops_short():
+    output = SimulatedMapper().reset(seed=0, world=closed_world(), spawn=(2.1, 3.1))
+    arriving = FlownMove((2.0, 3.0), 2, 0.5, tolerance=0.05, settle=3)  # right, towards x = 2.5
+    assert arriving.report(flown(output, 2.2, 3.0)) is None
+    assert arriving.report(flown(output, 2.4, 3.0)) is None
+    done = arriving.report(flown(output, 2.47, 3.0, new_voxels=5))
+    assert done is not None and not done.collision and done.new_voxels == 7
+    stopping = FlownMove((2.0, 3.0), 0, 0.5, tolerance=0.05, settle=3)  # up, towards y = 3.5
+    answers = [stopping.report(flown(output, 2.0, y)) for y in (3.1, 3.2, 3.2, 3.2, 3.2)]
+    assert answers[:4] == [None] * 4  # three answers without progress end it
+    assert answers[4] is not None and answers[4].collision and answers[4].pose[:2] == (2.0, 3.2)
