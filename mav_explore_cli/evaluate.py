@@ -4,13 +4,18 @@ worlds and real maps, in-process on the simulated mapper, written as JSON:
   {"agent": "frontier", "global_planner": "none", "model": null, "max_steps": 3000,
    "episodes": [{"world", "seed", "coverage" (after every step, the start included, in [0, 1], never decreasing),
                  "final_coverage", "steps_to_90" (null if never), "distance_m", "collisions", "planner_calls",
-                 "decision_ms_p50", "steps", "end_reason"}],
+                 "decision_ms_p50", "steps", "end_reason", "largest_unobserved_m2", "premature_end"}],
    "summary": {"mean_final_coverage", "median_steps_to_90", "reached_90", "collisions_per_100_steps",
-               "decision_ms_p50"}}
+               "premature_ends", "decision_ms_p50"}}
+
+`premature_end`: the mission ended as complete (no_reachable_frontier) while the ground truth still had a patch
+of at least 4 m^2 (`largest_unobserved_m2`) of unobserved space that is observable from where the robot can go:
+a planner bug, never a finished exploration.
 
 Coverage is the observed share of the free space observable from where the robot can go. `--plots DIR` draws
 the coverage curves of every agent evaluated into DIR so far on the same axes (one PNG per world; the runs are
-kept in DIR/curves.json) and a trajectory over the map per episode. `--suite default`: seeded primitives and
+kept in DIR/curves.json) and a trajectory over the map per episode, labelled by agent, planner and model (the
+model's folder and file), so runs of two models share one folder. `--suite default`: seeded primitives and
 rooms worlds and every map in ../shared/maps. Every world is loaded before the first episode: a spec that
 cannot be loaded fails at once, naming it.
 """
@@ -41,8 +46,10 @@ def add_parser(commands) -> None:
     parser.set_defaults(run=run)
 
 
-def label(agent: str, planner: str) -> str:
-    return agent if planner == "none" else f"{agent} + {planner}"
+def label(agent: str, planner: str, model: str | None = None) -> str:
+    """'dqn + best-position', with the model as its folder and file ('dqn (run_a/model.pt) + best-position')."""
+    name = agent if model is None else f"{agent} ({Path(model).parent.name}/{Path(model).name})"
+    return name if planner == "none" else f"{name} + {planner}"
 
 
 def run(args) -> int:
@@ -111,7 +118,7 @@ def draw(folder: Path, result: dict, worlds: dict, paths: list) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     store = folder / "curves.json"
     curves = json.loads(store.read_text()) if store.exists() else {}
-    name = label(result["agent"], result["global_planner"])
+    name = label(result["agent"], result["global_planner"], result["model"])
     for entry in result["episodes"]:
         curves.setdefault(world_name(entry["world"]), {})[f"{name} (seed {entry['seed']})"] = entry["coverage"]
     store.write_text(json.dumps(curves) + "\n")

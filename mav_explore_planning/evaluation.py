@@ -5,18 +5,25 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
+from mav_explore_mapper import raycast
+from mav_explore_mapper.cells import UNKNOWN
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, make_world
 from mav_explore_planning.agents import make_agent
 from mav_explore_planning.mission import Mission, MissionConfig, SimulatedIO
-from mav_explore_planning.planners import KnownMap, make_planner, planning_clearance
+from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, KnownMap, make_planner, planning_clearance
 
 # The shared maps lie beside the repository; commands run from the repository root (as the Makefile does).
 SHARED_MAPS = (Path.cwd().parent / "shared" / "maps").resolve()
 SUITE_SEED_BASE = 2**41  # generated suite worlds: never trained on (training < 2**31, evaluation 2**40 + k)
+# A mission that ends as complete while a patch of the ground truth's observable space this large is still
+# unobserved ended too early. Complete missions leave smaller patches (grazing views of corners and of cells
+# seen through gaps: up to 3 m^2 on the TurtleBot 4 maze); a missed room or corridor is larger.
+PREMATURE_M2 = 4.0
 
 
 def default_suite(maps: Path = SHARED_MAPS) -> list[str]:
@@ -33,6 +40,15 @@ def load_worlds(specs: list[str], resolution: float) -> dict[str, World]:
 def steps_to(coverage: list[float], level: float) -> int | None:
     reached = np.nonzero(np.asarray(coverage) >= level)[0]
     return int(reached[0]) if reached.size else None
+
+
+def largest_unobserved_m2(mapper: SimulatedMapper) -> float:
+    """The largest 8-connected patch of voxels that the ground truth counts as observable from where the robot
+    can go (so reachable to look at) and that the robot's map still has unknown, in square metres."""
+    unobserved = ((mapper.truth.region & raycast.OBSERVABLE) > 0) & (mapper.map.known_map() == UNKNOWN)
+    count, _, stats, _ = cv2.connectedComponentsWithStats(unobserved.astype(np.uint8), connectivity=8)
+    largest = int(stats[1:, cv2.CC_STAT_AREA].max()) if count > 1 else 0
+    return largest * mapper.config.resolution ** 2
 
 
 def run_episode(world: World, agent_name: str, planner_name: str, seed: int, mission: MissionConfig,
@@ -54,6 +70,9 @@ def run_episode(world: World, agent_name: str, planner_name: str, seed: int, mis
              # the frontier agent plans now and then and follows its plan in between: its mean tells its cost
              "decision_ms_mean": round(float(np.mean(result.decision_ms)), 3) if result.decision_ms else None,
              "steps": result.steps, "end_reason": result.end_reason}
+    entry["largest_unobserved_m2"] = round(largest_unobserved_m2(mapper), 2)
+    entry["premature_end"] = result.end_reason == NO_REACHABLE_FRONTIER and \
+        entry["largest_unobserved_m2"] >= PREMATURE_M2
     return entry, result.path, run.io.known_map()
 
 
@@ -65,4 +84,5 @@ def summary(episodes: list[dict]) -> dict:
             "median_steps_to_90": float(np.median(steps_to_90)) if steps_to_90 else None,
             "reached_90": f"{len(steps_to_90)}/{len(episodes)}",
             "collisions_per_100_steps": round(100.0 * sum(e["collisions"] for e in episodes) / max(steps, 1), 3),
+            "premature_ends": sum(e["premature_end"] for e in episodes),
             "decision_ms_p50": round(float(np.median(decisions)), 3) if decisions else None}

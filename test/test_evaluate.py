@@ -9,14 +9,17 @@ import pytest
 import torch
 
 from mav_explore_cli.processes import ros2_run_path
-from mav_explore_planning.evaluation import SHARED_MAPS
+from mav_explore_mapper.simulation import SimulatedMapper
+from mav_explore_mapper.worlds import make_world
+from mav_explore_planning.evaluation import PREMATURE_M2, SHARED_MAPS, largest_unobserved_m2
 from mav_explore_rl.learner import DQNLearner, LearnerConfig
 from mav_explore_rl.training import policy_checkpoint
 
 MAZE = SHARED_MAPS / "turtlebot4_maze" / "maze.yaml"
 EPISODE_KEYS = {"world", "seed", "coverage", "final_coverage", "steps_to_90", "distance_m", "collisions",
-                "planner_calls", "decision_ms_p50"}
-SUMMARY_KEYS = {"mean_final_coverage", "median_steps_to_90", "collisions_per_100_steps", "decision_ms_p50"}
+                "planner_calls", "decision_ms_p50", "largest_unobserved_m2", "premature_end"}
+SUMMARY_KEYS = {"mean_final_coverage", "median_steps_to_90", "collisions_per_100_steps", "premature_ends",
+                "decision_ms_p50"}
 
 
 def evaluate(*args) -> subprocess.CompletedProcess:
@@ -35,7 +38,10 @@ def check_result(result: dict, agent: str, episodes: int, max_steps: int) -> Non
         assert episode["final_coverage"] == coverage[-1]
         reached = [k for k, c in enumerate(coverage) if c >= 0.9]
         assert episode["steps_to_90"] == (reached[0] if reached else None)
+        assert episode["premature_end"] == (episode["end_reason"] == "no_reachable_frontier"
+                                            and episode["largest_unobserved_m2"] >= PREMATURE_M2)
     assert SUMMARY_KEYS <= set(result["summary"])
+    assert result["summary"]["premature_ends"] == sum(e["premature_end"] for e in result["episodes"])
     finals = [e["final_coverage"] for e in result["episodes"]]
     assert result["summary"]["mean_final_coverage"] == pytest.approx(sum(finals) / len(finals), abs=1e-4)
 
@@ -49,6 +55,7 @@ def test_agents_on_a_real_map_share_their_coverage_plot(tmp_path):
     check_result(result, "frontier", 2, 1200)
     maze = result["episodes"][0]
     assert maze["world"] == f"map:{MAZE}" and maze["final_coverage"] >= 0.9 and maze["steps_to_90"] is not None
+    assert maze["end_reason"] == "no_reachable_frontier" and not maze["premature_end"]
     random = evaluate("--agent", "random", "--global-planner", "best-position", "--worlds", f"map:{MAZE}",
                       "--max-steps", 300, "--episodes", 2, "--seed", 5, "--json", tmp_path / "random.json",
                       "--plots", plots)
@@ -63,6 +70,41 @@ def test_agents_on_a_real_map_share_their_coverage_plot(tmp_path):
     assert {"coverage_turtlebot4_maze_maze.png", "coverage_rooms_seed_3.png"} <= pictures
     assert len([p for p in pictures if p.startswith("trajectory_")]) == 4
     assert all((plots / p).stat().st_size > 10_000 for p in pictures)
+
+
+def test_an_end_as_complete_with_observable_space_left_is_premature(tmp_path, monkeypatch):
+    """A mission told 'complete' by a planner that sees no frontier at all (the bug the check is for) is caught;
+    the unobserved patch is measured against the ground truth."""
+    mapper = SimulatedMapper()
+    mapper.reset(seed=0, world=make_world("rooms:seed=3"))
+    assert largest_unobserved_m2(mapper) > 100.0  # one scan: most of the rooms are still to be seen
+    from mav_explore_planning import evaluation
+    from mav_explore_planning.agents import FrontierAgent
+    from mav_explore_planning.mission import MissionConfig
+    monkeypatch.setattr(FrontierAgent, "act", lambda self, known_map, position: None)  # "nothing left" at once
+    entry, _, _ = evaluation.run_episode(make_world("rooms:seed=3"), "frontier", "none", 0, MissionConfig())
+    assert entry["end_reason"] == "no_reachable_frontier" and entry["premature_end"]
+    assert evaluation.summary([entry])["premature_ends"] == 1
+
+
+def write_model(path) -> None:
+    path.parent.mkdir(parents=True)
+    torch.save(policy_checkpoint(DQNLearner(LearnerConfig())), path)
+
+
+def test_two_models_evaluated_into_one_folder_keep_their_own_curves_and_trajectories(tmp_path):
+    plots = tmp_path / "plots"
+    for run in ("run_a", "run_b"):
+        write_model(tmp_path / run / "model.pt")
+        done = evaluate("--agent", "dqn", "--model", tmp_path / run / "model.pt", "--global-planner", "best-position",
+                        "--worlds", "rooms:seed=3", "--max-steps", 30, "--json", tmp_path / f"{run}.json",
+                        "--plots", plots)
+        assert done.returncode == 0, done.stdout + done.stderr
+    curves = json.loads((plots / "curves.json").read_text())
+    assert set(curves["rooms:seed=3"]) == {"dqn (run_a/model.pt) + best-position (seed 0)",
+                                           "dqn (run_b/model.pt) + best-position (seed 0)"}
+    trajectories = sorted(p.name for p in plots.glob("trajectory_*.png"))
+    assert len(trajectories) == 2 and "run_a" in trajectories[0] and "run_b" in trajectories[1]
 
 
 def test_the_dqn_agent_runs_a_model_of_mav_explore_train(tmp_path):
