@@ -79,6 +79,8 @@ class MapperClient:
                 break
             except MapperUnavailable:
                 self._reset_client.remove_pending_request(future)
+                if self.cancelled():
+                    raise  # shutting down: sending again would only spin on, unanswered, until the deadline
                 if time.monotonic() >= deadline:
                     raise MapperUnavailable(f"no answer on service '{self.reset_service}' within {timeout} s "
                                             "(is mapper_node running in this ROS domain and namespace?)") from None

@@ -44,6 +44,8 @@ LEARNER_DESCRIPTIONS = {
     "max_grad_norm": "gradient norm clip", "observation": "'thesis' (images) or 'extended' (+ last action, collision)",
     "mask_refused": "never choose a move just refused", "pool": "max-pooling of the window before the torso",
     "hidden": "units of the hidden layers of the heads",
+    "centre": "also the window's centre at full resolution", "demo_margin": "DQfD's expert margin",
+    "demo_weight": "weight of the large-margin loss on demonstrations",
 }
 
 
@@ -124,7 +126,10 @@ class TrainerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return spin_node(TrainerNode, args)
+    # A signal only asks it to stop: an update is never cut in half (the checkpoint written at exit would hold a
+    # half-made step), and a signal while torch loads ends the start at once instead of shutting the context
+    # down under the learner being built.
+    return spin_node(TrainerNode, args, own_signals=True)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 declared with descriptions and ranges."""
 from __future__ import annotations
 
+import faulthandler
 import signal
 import sys
 import threading
@@ -17,6 +18,7 @@ from rclpy.signals import SignalHandlerOptions
 
 
 DRAIN_LIMIT_S = 1.0  # nodes exit within 2 s of a signal under load, draining and closing included
+EXIT_LIMIT_S = 3.0  # a node still running this long after a signal is ended, exit code 1 (DESIGN: exit within 3 s)
 
 
 class StartupError(RuntimeError):
@@ -52,7 +54,7 @@ _stop = threading.Event()
 
 
 def stop_requested() -> bool:
-    """True once SIGINT or SIGTERM arrived in a node run with `own_signals`: long waits should give up."""
+    """True once SIGINT or SIGTERM arrived in a node run by spin_node: long waits should give up."""
     return _stop.is_set()
 
 
@@ -74,21 +76,26 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
     that a callback that waits on another rclpy context is not torn apart mid-call; while the node is still being
     built (imports included), a signal ends the building at once, as rclpy's handlers do, unless the node drains.
     With `drain_s` as well, the node goes on taking what has already arrived (a recorder's last messages) until
-    its `activity()` count has not changed for drain_s seconds, within DRAIN_LIMIT_S in all, then exits. A
-    StartupError ends the process with exit code 2 and its message on stderr; otherwise the exit code is the
-    node's `exit_code` (default 0).
+    its `activity()` count has not changed for drain_s seconds, within DRAIN_LIMIT_S in all, then exits. A node
+    that is still running EXIT_LIMIT_S after the first signal is ended with exit code 1 and every thread's stack on
+    stderr, so that no node hangs on a signal. A StartupError ends the process with exit code 2 and its message
+    on stderr; otherwise the exit code is the node's `exit_code` (default 0).
     """
     own_signals = own_signals or drain_s > 0
+    building = [True]
+
+    def on_signal(*_) -> None:
+        if not _stop.is_set():
+            # faulthandler's watchdog is a C thread of its own: it ends the process whatever the interpreter or
+            # DDS is doing (stuck in a wait, a callback or a thread that never ends), printing every stack first.
+            faulthandler.dump_traceback_later(EXIT_LIMIT_S, exit=True)
+        _stop.set()
+        if building[0] and not drain_s:
+            raise KeyboardInterrupt  # a slow constructor is not waited for (exits within 3 s of a signal)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)  # before rclpy.init: rclpy's handlers (a shutdown) call it after theirs
     rclpy.init(args=sys.argv if args is None else args,
                signal_handler_options=SignalHandlerOptions.NO if own_signals else SignalHandlerOptions.ALL)
-    building = [True]
-    if own_signals:
-        def on_signal(*_) -> None:
-            _stop.set()
-            if building[0] and not drain_s:
-                raise KeyboardInterrupt  # a slow constructor is not waited for (exits within 3 s of a signal)
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, on_signal)
     node = None
     try:
         node = factory()

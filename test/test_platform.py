@@ -20,6 +20,8 @@ import yaml
 from conftest import REPO, ros2_run_path, wait_until
 
 PEER = [sys.executable, str(Path(__file__).with_name("echo_peer.py"))]
+SILENT_MAPPER = [sys.executable, str(Path(__file__).with_name("silent_mapper.py"))]
+STUCK_PEER = [sys.executable, str(Path(__file__).with_name("stuck_peer.py"))]
 
 
 def console_scripts() -> list[str]:
@@ -69,7 +71,7 @@ CONFIG_CHANGES = {"env_node": {"seed": 7, "timeout": 12.5}, "mapper_node": {"see
                   "sim_robot_node": {"speed": 3.0, "seed": 2}}
 
 
-def call_service(ros, kind, name: str, requests: list, what: str, timeout: float = 20.0) -> list:
+def call_service(ros, kind, name: str, requests: list, what: str, timeout: float = 60.0) -> list:
     """Call a service of another process from the probe node, one request after the other; the responses. A
     request unanswered for 2 s is sent again (all of these are idempotent): a response can be lost while the
     server's reply writer has not matched the new client yet."""
@@ -242,6 +244,40 @@ def test_every_node_exits_within_3_s_of_a_signal(start_node, ros, sig, node_argu
         assert process.proc.returncode == 0, f"{name} exited with {process.proc.returncode}:\n{process.output()}"
         if name == "recorder_node":  # it finished the bag before exiting
             assert Path(node_arguments[name][1].split(":=", 1)[1], "metadata.yaml").is_file()
+
+
+def test_an_actor_waiting_for_a_reset_answer_exits_at_once_on_sigterm(start_node, ros):
+    """A mapper that takes the reset request and never answers it (stuck, or dying while DDS still lists it):
+    env_node, waiting within its 60 s timeout, ends the wait on SIGTERM instead of resending until the timeout."""
+    mapper = start_node("silent_mapper", command=SILENT_MAPPER)
+    actor = start_node("env_node", ["-p", "timeout:=60.0"])
+    wait_until(lambda: "reset request received" in mapper.output(), 60, "env_node's reset request", spin_node=ros,
+               process=actor)
+    seconds = actor.stop(signal.SIGTERM, timeout=5.0)
+    assert seconds <= 2.0, f"env_node took {seconds} s to exit on SIGTERM:\n{actor.output()}"
+    assert actor.proc.returncode == 0, actor.output()
+
+
+def test_a_node_stuck_in_a_callback_is_ended_after_a_signal_showing_where_it_hung(start_node, ros):
+    """Whatever a node is doing, it does not outlive a signal by more than runtime.EXIT_LIMIT_S: then it ends
+    with exit code 1 and the stacks of its threads, the stuck callback's among them."""
+    peer = start_node("stuck_peer", command=STUCK_PEER)
+    wait_until(lambda: "stuck in a callback" in peer.output(), 60, "the stuck callback", spin_node=ros, process=peer)
+    seconds = peer.stop(signal.SIGTERM, timeout=15.0)
+    assert seconds < 15.0 and peer.proc.returncode == 1, (seconds, peer.proc.returncode, peer.output())
+    assert "Timeout" in peer.output() and 'stuck_peer.py", line' in peer.output(), peer.output()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_trainer_node_given_a_signal_while_starting_exits_quietly_and_fast(start_node, ros, sig):
+    """A signal as soon as trainer_node is on the graph, while it is still building its learner (importing
+    torch): exit code 0 within 3 s, and nothing said about a context that is no longer valid."""
+    trainer = start_node("trainer_node")
+    seconds = trainer.stop(sig, timeout=10.0)
+    output = trainer.output()
+    assert "weights version 1" not in output, "the trainer had started already: the test came too late"
+    assert seconds <= 3.0 and trainer.proc.returncode == 0, (seconds, trainer.proc.returncode, output)
+    assert "Error" not in output and "Traceback" not in output, output
 
 
 def test_dds_traffic_stays_on_loopback(start_node, ros, tmp_path):
