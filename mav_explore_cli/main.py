@@ -1,4 +1,4 @@
-"""`mav-explore`: the user's command line (benchmarks, demo, and the subcommands later work adds)."""
+"""`mav-explore`: the user's command line: the demo, training, evaluation, bag tools and benchmarks."""
 from __future__ import annotations
 
 import argparse
@@ -6,6 +6,8 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mav_explore_ros.runtime import use_own_prefix
+    use_own_prefix()
     parser = argparse.ArgumentParser(prog="mav-explore", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     from mav_explore_cli import bag, bench, demo, evaluate, train, train_autoencoder

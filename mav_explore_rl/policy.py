@@ -17,9 +17,11 @@ torch is imported where a network is needed: an actor that only batches transiti
 """
 from __future__ import annotations
 
+import codecs
 import dataclasses
 import io
 import math
+import pickle
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +34,7 @@ from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, FrameStack, obs
 from mav_explore_rl.replay import ReplayBuffer
 
 FORMAT = "mav_explore_dqn/1"  # what training.policy_checkpoint writes
+TORCH_ARCHIVE = b"PK\x03\x04"  # torch.save writes a zip archive: every model starts so
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "dqn.pt"  # the shipped policy (see README)
 RUNNING, TERMINATED, TRUNCATED = 0, 1, 2  # TransitionBatch endings
 EPISODE_START = -1  # the action of a record that is an episode's first frame
@@ -69,20 +72,45 @@ class LoadedPolicy:
         return {name: tuple(t.shape) for name, t in self.learner.online.state_dict().items()}
 
 
+def _unreadable(data: bytes, exc: Exception) -> str:
+    """Why bytes torch could not load are not a model, in a user's words (torch's own message is about its zip
+    reader, or advises loading without weights_only, which is wrong for a file that is simply not a model)."""
+    if not data:
+        return "is not a model: it is empty"
+    if not data.startswith(TORCH_ARCHIVE):
+        try:
+            head = codecs.getincrementaldecoder("utf-8")().decode(data[:512])  # a character cut short still counts
+        except UnicodeDecodeError:
+            head = None
+        text = head is not None and all(c.isprintable() or c.isspace() for c in head)
+        what = "a text file" if text else f"not a file torch.save wrote (it starts with {data[:8]!r})"
+        return f"is not a model: it is {what}, and a model is the zip archive torch.save writes"
+    if isinstance(exc, pickle.UnpicklingError):  # weights_only refused what the archive holds
+        return "is not a model: it is a torch file holding more than tensors and plain values"
+    return f"is damaged (cut short or modified?): {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+
+
 def load_policy(source: bytes | Path, version: int = 0) -> LoadedPolicy:
     """A policy from checkpoint bytes or a checkpoint file; PolicyError naming the cause when it is missing,
-    corrupt, of another format, or has tensors that do not fit the network its config describes."""
+    not a model (text, random bytes, a training checkpoint), damaged, of another format, or has tensors that do
+    not fit the network its config describes."""
     import torch
 
     from mav_explore_rl.learner import DQNLearner, LearnerConfig
     where = f"'{source}'" if isinstance(source, Path) else "the weights"
     try:
-        state = torch.load(source if isinstance(source, Path) else io.BytesIO(source), map_location="cpu",
-                           weights_only=True)
+        data = source.read_bytes() if isinstance(source, Path) else source  # a model is a few MB
     except FileNotFoundError as exc:
         raise PolicyError(f"policy checkpoint {where} does not exist") from exc
+    except OSError as exc:
+        raise PolicyError(f"policy checkpoint {where} cannot be read: {exc.strerror}") from exc
+    try:
+        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds (pickle, zip, EOF, unsupported types) for bad bytes
-        raise PolicyError(f"policy checkpoint {where} cannot be read: {type(exc).__name__}: {exc}") from exc
+        raise PolicyError(f"policy checkpoint {where} {_unreadable(data, exc)}") from exc
+    if isinstance(state, dict) and {"learner", "run"} <= set(state):
+        raise PolicyError(f"policy checkpoint {where} is a training checkpoint (checkpoint.pt of mav-explore "
+                          "train), not a model: give the model.pt beside it")
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
         raise PolicyError(f"policy checkpoint {where} is not of format '{FORMAT}' (found {found!r})")

@@ -139,7 +139,6 @@ class Trainer:
 
     def __init__(self, learner_config: LearnerConfig, run: RunConfig, out: Path, resume: Path | None = None):
         self.out = Path(out)
-        self.out.mkdir(parents=True, exist_ok=True)
         state = None
         if resume is not None:
             path = Path(resume) / "checkpoint.pt"
@@ -166,6 +165,7 @@ class Trainer:
             self.episodes, self.evaluations = state["episodes"], state["evaluations"]
             if "replay" in state:
                 self.replay.load_state_dict(state["replay"])
+        self.out.mkdir(parents=True, exist_ok=True)  # once all is built: a start that fails leaves no folder
         self._writer = None
 
     # --------------------------------------------------------------------------------------------- outputs

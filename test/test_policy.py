@@ -59,7 +59,7 @@ def test_unusable_checkpoints_are_refused_naming_the_cause(tmp_path):
         load_policy(tmp_path / "missing.pt")
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(b"not a checkpoint at all")
-    with pytest.raises(PolicyError, match=f"'{corrupt}' cannot be read"):
+    with pytest.raises(PolicyError, match=f"'{corrupt}' is not a model: it is a text file"):
         load_policy(corrupt)
     buffer = io.BytesIO()
     torch.save({"format": "something/else"}, buffer)
