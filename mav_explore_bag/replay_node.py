@@ -1,7 +1,8 @@
 """replay_node: publishes a bag back onto its topics with the recorded timing (scaled by `rate`), optionally in
 a loop, for a subset of topics and from an offset, with the recorded QoS (latched topics such as `map` stay
-transient local). A damaged bag plays what can be read and reports the rest; topics of message types that are
-not installed here are listed and skipped. It exits when the bag is done (unless it loops).
+transient local). A damaged bag plays what can be read and reports the rest; a file that is not MCAP at all is
+refused at start (exit code 2); topics of message types that are not installed here are listed and skipped.
+It exits when the bag is done (unless it loops).
 
 Command topics (every mav_explore_msgs/ActionCommand topic, and those listed in `commands`) are not played unless
 they are asked for by name in `topics` or with `play_commands`: replayed into a running graph, a recorded command
@@ -17,7 +18,7 @@ from rclpy.parameter import Parameter
 
 from mav_explore_bag.definitions import UnknownMessageType, import_message_type
 from mav_explore_bag.qos import profile_from_yaml
-from mav_explore_bag.reader import BagReader
+from mav_explore_bag.reader import MAGIC, BagReader
 from mav_explore_ros.runtime import StartupError, declare, spin_node
 
 COMMAND_TYPES = {"mav_explore_msgs/msg/ActionCommand"}
@@ -42,6 +43,10 @@ class ReplayNode(Node):
             self.reader = BagReader(bag)
         except FileNotFoundError as exc:
             raise StartupError(f"parameter 'bag': {exc}") from exc
+        for file in self.reader.files:
+            if file.is_file() and not _starts_with_magic(file):
+                raise StartupError(f"parameter 'bag': '{file}' is not an MCAP file (it does not start with MCAP's "
+                                   "magic bytes): give a bag folder or a .mcap file of recorder_node")
         wanted = set(topics or [])
         commands = set(extra_commands or [])
         self.publishers_by_topic = {}
@@ -97,6 +102,11 @@ class ReplayNode(Node):
                 publisher.wait_for_all_acked(Duration(seconds=2.0))  # reliable readers get the last ones too
             self.get_logger().info(f"replay finished: {self.played} messages published")
             self.context.try_shutdown()
+
+
+def _starts_with_magic(file) -> bool:
+    with open(file, "rb") as stream:
+        return stream.read(len(MAGIC)) == MAGIC
 
 
 def main(args: list[str] | None = None) -> int:

@@ -6,33 +6,79 @@ policy alone, for policy_server_node and `mav-explore evaluate`).
 
 --resume DIR continues a run with its step counter and schedules. The replay buffer itself is not checkpointed
 (it is refilled for learning_starts steps after a resume) unless --save-replay. Ctrl-C (SIGINT) or SIGTERM writes
-a final checkpoint and exits cleanly.
+a final checkpoint and exits cleanly. A run folder that already holds a run is refused unless --resume continues
+it or --overwrite replaces it; a mistake in the options is refused before anything is written (exit code 2).
 """
 from __future__ import annotations
 
+import argparse
 import json
+import shutil
 from pathlib import Path
+
+# What a run writes into its folder (training.Trainer; learning-curve's picture by default): --overwrite removes
+# these, and only in a folder that holds a checkpoint or a model.
+RUN_OUTPUTS = ("checkpoint.pt", "model.pt", "evaluations.json", "eval_coverage.png", "learning_curve.png",
+               "tensorboard")
+RUN_MARKERS = ("checkpoint.pt", "model.pt")
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's default in --help, and the description's paragraphs as they are written."""
+
+
+def whole_number(low: int):
+    """An argparse type: an int >= low, refused naming the option (argparse adds its name)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+    return parse
 
 
 def add_parser(commands) -> None:
-    parser = commands.add_parser("train", help="train the DQN in-process", description=__doc__)
+    parser = commands.add_parser("train", help="train the DQN in-process", description=__doc__,
+                                 formatter_class=_HelpFormatter)
     parser.add_argument("--preset", choices=("default", "thesis"), default="default",
                         help="config/trainer_<preset>.yaml (thesis: its Table 3.1)")
     parser.add_argument("--config", type=Path, help="a trainer YAML of your own instead of the preset")
-    parser.add_argument("--steps", type=int, default=500_000, help="environment steps in all (over every env)")
-    parser.add_argument("--envs", type=int, default=2, help="environments stepped together (one batched decision)")
+    parser.add_argument("--steps", type=whole_number(1), default=500_000,
+                        help="environment steps in all (over every env)")
+    parser.add_argument("--envs", type=whole_number(1), default=2,
+                        help="environments stepped together (one batched decision)")
     parser.add_argument("--vector", choices=("sync", "async"), default="sync",
                         help="step the environments in this process (fastest on 2 cores) or one process each")
     parser.add_argument("--observation", choices=("thesis", "extended"), help="overrides the preset's")
-    parser.add_argument("--buffer-size", type=int, help="overrides the preset's replay capacity")
+    parser.add_argument("--buffer-size", type=whole_number(1), help="overrides the preset's replay capacity")
     parser.add_argument("--world", default="primitives", help="training worlds: a kind (primitives, rooms, mixed) "
-                        "draws a new one every 10,000 steps")
-    parser.add_argument("--eval-every", type=int, default=25_000)
-    parser.add_argument("--checkpoint-every", type=int, default=25_000)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("runs/dqn"))
-    parser.add_argument("--resume", type=Path, metavar="DIR", help="continue the run in DIR (its settings win)")
-    parser.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu")
+                        "draws a new one every 10,000 steps; or one world spec (rooms:seed=3, map:PATH.yaml)")
+    parser.add_argument("--eval-every", type=whole_number(0), default=25_000,
+                        help="environment steps between greedy evaluations (0: none)")
+    parser.add_argument("--eval-worlds", type=whole_number(0), default=20,
+                        help="unseen worlds per world kind in each evaluation (0: no evaluation at all)")
+    parser.add_argument("--eval-spawns", type=whole_number(1), default=2, help="spawns per evaluation world")
+    parser.add_argument("--rules", choices=("default", "thesis"),
+                        help="the environment's reward and endings (default: the preset's name)")
+    parser.add_argument("--demo-steps", type=whole_number(0), default=0,
+                        help="steps of the frontier teacher in the replay before the learner's own (DQfD; they "
+                             "count toward --steps)")
+    parser.add_argument("--demo-pretrain-updates", type=whole_number(0), default=2_000,
+                        help="updates on the demonstrations alone before the learner acts")
+    parser.add_argument("--checkpoint-every", type=whole_number(0), default=25_000,
+                        help="environment steps between checkpoints (0: at the end only)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the networks, the replay and the worlds")
+    parser.add_argument("--out", type=Path, default=Path("runs/dqn"),
+                        help="the run folder (refused if it holds a run, unless --overwrite)")
+    again = parser.add_mutually_exclusive_group()
+    again.add_argument("--resume", type=Path, metavar="DIR", help="continue the run in DIR (its settings win)")
+    again.add_argument("--overwrite", action="store_true",
+                       help="replace the run in --out (its checkpoints, model, evaluations and TensorBoard logs)")
+    parser.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu",
+                        help="where the networks learn (auto: a GPU when there is one)")
     parser.add_argument("--save-replay", action="store_true", help="also checkpoint the replay buffer (large)")
     parser.set_defaults(run=run)
     curve = commands.add_parser("learning-curve", help="plot the greedy evaluations of training runs",
@@ -40,7 +86,7 @@ def add_parser(commands) -> None:
                                             "per run (its evaluations.json), and the random policy's level on the "
                                             "same evaluation worlds.")
     curve.add_argument("runs", type=Path, nargs="+", help="run folders of mav-explore train")
-    curve.add_argument("--out", type=Path, default=Path("docs/img/learning_curve.png"))
+    curve.add_argument("--out", type=Path, help="the picture (default: learning_curve.png in the first run folder)")
     curve.set_defaults(run=learning_curve)
 
 
@@ -58,27 +104,80 @@ def learning_curve(args) -> int:
         runs[folder.name] = evaluations
         worlds = worlds or tuple(evaluations[0]["worlds"])
     random_levels = [r["final_coverage"] for r in evaluate(random_policy(), worlds, seed=EVAL_SEED_BASE)]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    out = args.out or args.runs[0] / "learning_curve.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
     plots.learning_curve_plot({name: ([e["step"] for e in ev], [e["mean_final_coverage"] for e in ev])
-                               for name, ev in runs.items()}, float(np.mean(random_levels)), args.out,
+                               for name, ev in runs.items()}, float(np.mean(random_levels)), out,
                               title=f"Greedy coverage at the episode budget on {len(worlds)} unseen worlds")
     print(json.dumps({"random_mean_final_coverage": round(float(np.mean(random_levels)), 4),
-                      "runs": {name: ev[-1] for name, ev in runs.items()}, "picture": str(args.out)}, indent=2))
+                      "runs": {name: ev[-1] for name, ev in runs.items()}, "picture": str(out)}, indent=2))
     return 0
 
 
+def check_world(world: str) -> None:
+    """WorldSpecError for a --world the environments would refuse at their first reset, after the start."""
+    from mav_explore_mapper.config import MapperConfig
+    from mav_explore_mapper.worlds import make_world
+    from mav_explore_rl.env import GENERATED_KINDS
+    for spec in GENERATED_KINDS if world == "mixed" else (world,):
+        make_world(spec, MapperConfig().resolution)
+
+
+def check_run_folder(out: Path, overwrite: bool) -> None:
+    """ValueError unless `out` is new or empty, or holds a run and --overwrite replaces it."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out '{out}' is a file, not a run folder")
+    if not out.exists() or not any(out.iterdir()):
+        return
+    if not any((out / name).exists() for name in RUN_MARKERS):
+        raise ValueError(f"--out '{out}' holds files but no run ({' or '.join(RUN_MARKERS)}): it is left as it "
+                         "is; give --out a new or empty folder")
+    if not overwrite:
+        raise ValueError(f"'{out}' already holds a training run: continue it with --resume {out}, replace it with "
+                         "--overwrite, or give --out a new folder")
+
+
+def clear_run(out: Path) -> None:
+    """Remove what a run wrote into `out` (its temporary files included), so that a new run starts clean."""
+    for name in RUN_OUTPUTS:
+        path = out / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
+    for temporary in out.glob(".*.tmp"):  # of writes that a killed run left unfinished
+        temporary.unlink()
+
+
 def run(args) -> int:
+    """Everything is checked (options, settings, worlds, the run folder) and built before a file is written."""
+    from mav_explore_mapper.worlds import WorldSpecError
     from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path
     try:
         learner_config = load_learner_config(args.config or preset_path(args.preset),
                                              observation=args.observation, buffer_size=args.buffer_size,
                                              total_steps=args.steps)
-        run_config = RunConfig(steps=args.steps, envs=args.envs, world=args.world, eval_every=args.eval_every,
-                               checkpoint_every=args.checkpoint_every, seed=args.seed, device=args.device,
-                               vector=args.vector, save_replay=args.save_replay)
+        run_config = RunConfig(steps=args.steps, envs=args.envs, world=args.world, rules=args.rules or args.preset,
+                               eval_every=args.eval_every, eval_worlds=args.eval_worlds,
+                               eval_spawns=args.eval_spawns, checkpoint_every=args.checkpoint_every,
+                               seed=args.seed, device=args.device, vector=args.vector,
+                               save_replay=args.save_replay, demo_steps=args.demo_steps,
+                               demo_pretrain_updates=args.demo_pretrain_updates)
+        if args.resume is None:
+            try:
+                check_world(args.world)
+            except WorldSpecError as exc:
+                raise ValueError(f"--world '{args.world}': {exc}") from exc
+            check_run_folder(args.out, args.overwrite)
         trainer = Trainer(learner_config, run_config, args.resume or args.out, resume=args.resume)
+        if args.resume is not None and trainer.learner.steps >= trainer.run_config.steps:
+            raise ValueError(f"the run in '{args.resume}' is already at {trainer.learner.steps:,} steps, --steps "
+                             f"asks for {args.steps:,} in all: nothing to train, the run is left as it is (give "
+                             "--steps above its step count to continue it)")
     except (ValueError, MemoryError) as exc:
         print(f"mav-explore train: {exc}")
         return 2
+    if args.overwrite:
+        clear_run(trainer.out)
     print(json.dumps(trainer.run(), indent=2))
     return 0

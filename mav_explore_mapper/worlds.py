@@ -7,6 +7,7 @@ so rays and moves never leave the grid. A world may have at most MAX_WORLD_CELLS
 """
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass
 
@@ -227,6 +228,11 @@ def make_world(spec: str, resolution: float = 0.2) -> World:
     if kind not in builders:
         raise WorldSpecError(f"unknown world kind '{kind}' in spec '{spec}' (known: primitives, rooms, map)")
     options = _parse_options(kind, rest)
+    known = [name for name in inspect.signature(builders[kind]).parameters if name != "resolution"]
+    unknown = [name for name in options if name not in known]
+    if unknown:
+        raise WorldSpecError(f"world spec '{spec}': {kind} worlds have no option {', '.join(map(repr, unknown))} "
+                             f"(options: {', '.join(known)})")
     seed = options.pop("seed", 0)
     if not (float(seed).is_integer() and 0 <= seed < 2**63):
         raise WorldSpecError(f"world spec '{spec}': option 'seed' must be a whole number >= 0, got {seed}")
@@ -236,7 +242,4 @@ def make_world(spec: str, resolution: float = 0.2) -> World:
         if not (options[name].is_integer() and 0 <= options[name] <= 100_000):
             raise WorldSpecError(f"world spec '{spec}': option '{name}' must be a whole number in [0, 100000]")
     kwargs = {k: int(v) if k in integer_options else v for k, v in options.items()}
-    try:
-        return builders[kind](seed, resolution=resolution, **kwargs)
-    except TypeError as exc:
-        raise WorldSpecError(f"world spec '{spec}': {exc}") from exc
+    return builders[kind](seed, resolution=resolution, **kwargs)

@@ -90,6 +90,7 @@ class EnvNode(Node):
         self.observation_pub.publish(image_message(self.env.render(), header))
 
     def _step(self) -> None:
+        resetting = self._needs_reset
         try:
             self._advance()
         except MapperUnavailable as exc:
@@ -102,7 +103,14 @@ class EnvNode(Node):
                 self.exit_code = 1
                 self.context.try_shutdown()
         except ValueError as exc:
-            # The mapper misbehaved: say so and start a new episode once it answers properly again.
+            if resetting:
+                # A refused reset (a world the mapper does not take, an answer this environment cannot use) is
+                # refused again if asked again: it ends the actor.
+                self.get_logger().error(f"{exc}: giving up")
+                self.exit_code = 2
+                self.context.try_shutdown()
+                return
+            # The mapper misbehaved mid-episode: say so and start a new episode once it answers properly again.
             self.get_logger().error(str(exc), throttle_duration_sec=5.0)
             self._needs_reset = True
 

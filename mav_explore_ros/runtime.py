@@ -3,6 +3,7 @@ declared with descriptions and ranges."""
 from __future__ import annotations
 
 import faulthandler
+import os
 import signal
 import sys
 import threading
@@ -13,6 +14,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -23,6 +25,36 @@ EXIT_LIMIT_S = 3.0  # a node still running this long after a signal is ended, ex
 
 class StartupError(RuntimeError):
     """A node cannot start with the parameters it was given; the message names the parameter."""
+
+
+def use_own_prefix() -> None:
+    """Let an entry point called by its full path (`.venv/bin/mav-explore`, no `activate`) find its own package:
+    AMENT_PREFIX_PATH defaults to the prefix this Python runs in, where `make setup` installs the ament index."""
+    if not os.environ.get("AMENT_PREFIX_PATH"):
+        os.environ["AMENT_PREFIX_PATH"] = sys.prefix
+
+
+def _init_ros(args: list[str], signal_handler_options: SignalHandlerOptions) -> None:
+    """rclpy.init; StartupError for arguments ROS refuses (rcl would say so in a traceback), naming a missing
+    parameter file."""
+    for flag, path in zip(args, args[1:]):
+        if flag == "--params-file" and not os.path.isfile(path):
+            raise StartupError(f"parameter file '{path}' (--params-file) does not exist")
+    try:
+        rclpy.init(args=args, signal_handler_options=signal_handler_options)
+    except _rclpy.RCLError as exc:
+        raise StartupError(f"ROS refused the command line arguments: {exc}") from exc
+
+
+def refuse_undeclared_parameters(node: Node) -> None:
+    """StartupError naming every parameter given to the node (-p or a parameter file) that it does not declare,
+    with those it does: a misspelt name must not leave the node running on the default."""
+    # rclpy keeps the overrides given for this node's name only here (it has no public accessor).
+    unknown = sorted(name for name in node._parameter_overrides if not node.has_parameter(name))
+    if unknown:
+        known = sorted(node.list_parameters([], 0).names)
+        raise StartupError(f"{node.get_name()} has no parameter {', '.join(repr(n) for n in unknown)}; its "
+                           f"parameters are: {', '.join(known)}")
 
 
 def declare(node: Node, name: str, default: Any, description: str, low: float | None = None,
@@ -94,11 +126,16 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
             raise KeyboardInterrupt  # a slow constructor is not waited for (exits within 3 s of a signal)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)  # before rclpy.init: rclpy's handlers (a shutdown) call it after theirs
-    rclpy.init(args=sys.argv if args is None else args,
-               signal_handler_options=SignalHandlerOptions.NO if own_signals else SignalHandlerOptions.ALL)
+    use_own_prefix()
+    try:
+        _init_ros(sys.argv if args is None else args,
+                  SignalHandlerOptions.NO if own_signals else SignalHandlerOptions.ALL)
+    except StartupError as exc:
+        return _refused(exc)
     node = None
     try:
         node = factory()
+        refuse_undeclared_parameters(node)
         building[0] = False
         if not own_signals:
             rclpy.spin(node)
@@ -110,8 +147,7 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
             if drain_s:
                 _drain(executor, node, drain_s)
     except StartupError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return _refused(exc)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:
@@ -125,3 +161,8 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
             node.destroy_node()
         rclpy.try_shutdown()
     return getattr(node, "exit_code", 0)
+
+
+def _refused(exc: StartupError) -> int:
+    print(f"error: {exc}", file=sys.stderr)
+    return 2
