@@ -15,24 +15,36 @@ from mav_explore_planning.lattice import MoveLattice
 REACH_M = 1.0        # a frontier is looked at from a node this close to it
 ATTEMPTS_ALLOWED = 2  # arrivals after which a frontier that is still there is blacklisted
 MIN_FRONTIER_VOXELS = 5  # one metre of frontier
+MIN_OPENING_VOXELS = 3   # a passage's mouth: 0.6 m of frontier...
+MIN_UNKNOWN_BEHIND = 25  # ...onto at least a square metre of unknown
 
 
 def frontier_mask(known: np.ndarray) -> np.ndarray:
     """FREE voxels with an UNKNOWN 4-neighbour (the map's edge counts as known: nothing lies beyond it), in
-    clusters (8-connected) of at least MIN_FRONTIER_VOXELS: smaller ones are the sensor's noise and the unknown
-    insides of obstacles seen through a gap of their outline, and chasing them cost the baseline most of its
-    steps on the primitives worlds."""
+    clusters (8-connected) of at least MIN_FRONTIER_VOXELS, or of at least MIN_OPENING_VOXELS that open onto
+    an unknown region (4-connected) of at least MIN_UNKNOWN_BEHIND voxels. Smaller ones are the sensor's noise
+    (an unknown voxel or two among free ones) and chasing them cost the baseline most of its steps on the
+    primitives worlds; but the mouth of a passage seen at an angle, a little wider than the robot, is a
+    cluster of 3 or 4 voxels, and dropping it ended missions on the TurtleBot 4 maze with a room unseen."""
     unknown = known == UNKNOWN
-    near = np.zeros_like(unknown)
-    near[1:] |= unknown[:-1]
-    near[:-1] |= unknown[1:]
-    near[:, 1:] |= unknown[:, :-1]
-    near[:, :-1] |= unknown[:, 1:]
-    frontier = ((known == FREE) & near).astype(np.uint8)
+    count_unknown, unknown_labels, unknown_stats, _ = cv2.connectedComponentsWithStats(unknown.astype(np.uint8),
+                                                                                        connectivity=4)
+    unknown_area = unknown_stats[:, cv2.CC_STAT_AREA].copy()
+    unknown_area[0] = 0  # label 0: the known voxels
+    behind = np.zeros(known.shape, dtype=np.int64)  # the largest unknown region a voxel's 4-neighbours are in
+    area = unknown_area[unknown_labels]
+    np.maximum(behind[1:], area[:-1], out=behind[1:])
+    np.maximum(behind[:-1], area[1:], out=behind[:-1])
+    np.maximum(behind[:, 1:], area[:, :-1], out=behind[:, 1:])
+    np.maximum(behind[:, :-1], area[:, 1:], out=behind[:, :-1])
+    frontier = ((known == FREE) & (behind > 0)).astype(np.uint8)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(frontier, connectivity=8)
-    large = np.zeros(count, dtype=bool)
-    large[1:] = stats[1:, cv2.CC_STAT_AREA] >= MIN_FRONTIER_VOXELS
-    return large[labels]
+    opening = np.zeros(count, dtype=np.int64)
+    np.maximum.at(opening, labels[frontier == 1], behind[frontier == 1])
+    sizes = stats[:, cv2.CC_STAT_AREA]
+    kept = (sizes >= MIN_FRONTIER_VOXELS) | ((sizes >= MIN_OPENING_VOXELS) & (opening >= MIN_UNKNOWN_BEHIND))
+    kept[0] = False
+    return kept[labels]
 
 
 def distance_to(mask: np.ndarray, resolution: float) -> np.ndarray:

@@ -34,6 +34,10 @@ from mav_explore_mapper.raycast import path_clearance
 SPACING_M = 0.1
 SAMPLE_EVERY_M = 0.05
 ESCAPE_M = 1.0
+# What a plan keeps from known obstacles when it can, beyond the needed clearance: the mapper's collision margin
+# (0.05 m) and the half-voxel allowance of measuring to the obstacles' cell centres (0.05 m). Measured on five
+# suite worlds, 82 % of the baseline's collisions were moves within these 0.1 m (see README).
+COMFORT_M = 0.1
 # Lattice steps of each action (rows = +y, columns = +x): the mapper's action directions (numba takes these
 # module arrays as constants).
 STEP_COLS = ACTION_DIRECTIONS[:, 0].astype(np.int64)
@@ -76,10 +80,10 @@ def _safe(clearance, free, cell, x0, y0, x1, y1, samples, needed):
 
 
 @njit(cache=True)
-def _move_allowed(clearance, free, cell, x, y, a, spacing, needed, samples, escape):
+def _move_allowed(clearance, free, cell, x, y, a, spacing, needed, samples, escape, keep_clearance):
     """Whether the lattice move from (x, y) in direction `a` is safe; within the escape window (escape True) a
-    node without the clearance may also be left by a move that stays in free cells, touches no obstacle and
-    gains clearance."""
+    node without the clearance may also be left by a move that stays in free cells and gains clearance, and
+    that never comes closer to an obstacle than the node is (keep_clearance) or touches none."""
     ex, ey = x + STEP_COLS[a] * spacing, y + STEP_ROWS[a] * spacing
     if _safe(clearance, free, cell, x, y, ex, ey, samples, needed):
         return True
@@ -87,12 +91,12 @@ def _move_allowed(clearance, free, cell, x, y, a, spacing, needed, samples, esca
         return False
     here = path_clearance(clearance, cell, x, y, x, y, 1)
     return here < needed and path_clearance(clearance, cell, ex, ey, ex, ey, 1) > here and \
-        _safe(clearance, free, cell, x, y, ex, ey, samples, 1e-6)
+        _safe(clearance, free, cell, x, y, ex, ey, samples, here if keep_clearance else 1e-6)
 
 
 @njit(cache=True)
-def _search(clearance, free, cell, ax, ay, spacing, i0, j0, rows, cols, needed, samples, escape_nodes, blocked,
-            goals, steps, entered_by):
+def _search(clearance, free, cell, ax, ay, spacing, i0, j0, rows, cols, needed, samples, escape_nodes,
+            keep_clearance, blocked, goals, steps, entered_by):
     """Breadth-first from node (i0, j0), testing each move as it is reached, until the first goal node other
     than the start (its flat index) or the end of the reachable lattice (-1). Fills `steps` (-1: not reached)
     and `entered_by` (the action entering a node on a shortest path)."""
@@ -112,7 +116,7 @@ def _search(clearance, free, cell, ax, ay, spacing, i0, j0, rows, cols, needed, 
             ni, nj = i + STEP_ROWS[a], j + STEP_COLS[a]
             if ni < 0 or nj < 0 or ni >= rows or nj >= cols or steps[ni, nj] >= 0 or blocked[a, i, j]:
                 continue
-            if _move_allowed(clearance, free, cell, x, y, a, spacing, needed, samples, escape):
+            if _move_allowed(clearance, free, cell, x, y, a, spacing, needed, samples, escape, keep_clearance):
                 steps[ni, nj] = steps[i, j] + 1
                 entered_by[ni, nj] = a
                 queue[tail] = ni * cols + nj
@@ -162,18 +166,30 @@ class MoveLattice:
 
     def search(self, goals: np.ndarray) -> tuple[int, int] | None:
         """The goal node (a (rows, cols) mask) fewest moves away, other than the robot's own, or None when none
-        is reachable. Afterwards `steps` holds the move counts of the nodes searched (-1: not reached)."""
+        is reachable. Afterwards `steps` holds the move counts of the nodes searched (-1: not reached).
+
+        A goal reachable with the comfortable clearance (COMFORT_M more) is taken first, even when one that
+        only the needed clearance reaches is nearer: most collisions came from moves that kept just the needed
+        clearance. Without goals (every reachable node) only the needed clearance is searched."""
+        goals = np.ascontiguousarray(goals, dtype=np.bool_)
+        if goals.any():
+            found = self._search(goals, self.needed + COMFORT_M, keep_clearance=True)
+            if found is not None:
+                return found
+        return self._search(goals, self.needed, keep_clearance=False)
+
+    def _search(self, goals: np.ndarray, needed: float, keep_clearance: bool) -> tuple[int, int] | None:
         self.steps.fill(-1)
         self.entered_by.fill(-1)
         rows, cols = self.shape
         # Near the robot (ESCAPE_M) a node without the clearance may still be left by a move through known free
-        # space that touches no obstacle and gains clearance: the true world accepted the robot where it is, and
-        # a spurious return of the noisy sensor, or a wall seen thicker than it is, would otherwise trap it. One
-        # that does collide is blacklisted (blocked_moves).
+        # space that gains clearance (and, with the comfortable clearance, never comes closer to an obstacle):
+        # the true world accepted the robot where it is, and a spurious return of the noisy sensor, or a wall
+        # seen thicker than it is, would otherwise trap it. One that does collide is blacklisted (blocked_moves).
         found = _search(self._clearance, self._free, self._cell, self.anchor[0], self.anchor[1], self.spacing,
-                        self.start[0], self.start[1], rows, cols, self.needed,
+                        self.start[0], self.start[1], rows, cols, needed,
                         max(2, int(math.ceil(self.spacing / SAMPLE_EVERY_M)) + 1), int(round(ESCAPE_M / self.spacing)),
-                        self._blocked, np.ascontiguousarray(goals, dtype=np.bool_), self.steps, self.entered_by)
+                        keep_clearance, self._blocked, goals, self.steps, self.entered_by)
         return None if found < 0 else (int(found // cols), int(found % cols))
 
     def search_point(self, point) -> tuple[int, int] | None:

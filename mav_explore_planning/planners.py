@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mav_explore_planning.frontiers import REACH_M, FrontierMemory, distance_to, frontier_goals, frontier_mask
-from mav_explore_planning.lattice import Move, MoveLattice
+from mav_explore_planning.lattice import SPACING_M, Move, MoveLattice
 
 NO_REACHABLE_FRONTIER = "no_reachable_frontier"
 ONLY_BLACKLISTED_FRONTIERS = "only_blacklisted_frontiers"
@@ -44,15 +44,18 @@ class KnownMap:
 class FrontierPlanner:
     name = "frontier"
 
-    def __init__(self, needed_clearance: float):
+    def __init__(self, needed_clearance: float, spacing: float = SPACING_M):
+        """`spacing`: the lattice's (0.5: plans of whole 0.5 m moves, the learner's teacher)."""
         self.needed_clearance = needed_clearance
+        self.spacing = spacing
         self.memory = FrontierMemory()
         # Moves that collided: [x, y, action, the known map when first planned around it (None until then)]
         self.blocked_moves: list[list] = []
+        self.released: set[tuple[float, float, int]] = set()  # blocked moves let back in once (see below)
 
     def lattice(self, known: KnownMap, position) -> MoveLattice:
         self._forget_blocked_moves(known)
-        return MoveLattice(known.grid, known.origin, known.resolution, position, self.needed_clearance,
+        return MoveLattice(known.grid, known.origin, known.resolution, position, self.needed_clearance, self.spacing,
                            blocked_moves=[(x, y, action) for x, y, action, _ in self.blocked_moves])
 
     def _forget_blocked_moves(self, known: KnownMap) -> None:
@@ -77,12 +80,27 @@ class FrontierPlanner:
 
     def plan(self, known: KnownMap, position, history=None) -> tuple[Plan | None, str]:
         lattice = self.lattice(known, position)
-        return self._nearest_frontier(known, lattice)
+        return self._nearest_frontier(known, lattice, position)
 
-    def _nearest_frontier(self, known: KnownMap, lattice: MoveLattice) -> tuple[Plan | None, str]:
+    def _release_blocked_moves(self) -> bool:
+        """Let the blocked moves not released before back into the lattice (whether there were any). When they
+        are what cuts the robot off from every frontier, a mission would end as complete with the world
+        unexplored (willow-full, spawn seed 11: one collided move out of a nook ended it at 0.44 coverage): a
+        collision may have come from a move that its merged length or a wall seen late made unsafe, not from
+        the way out. A move that collides again stays blocked."""
+        keys = [(round(x, 2), round(y, 2), action) for x, y, action, _ in self.blocked_moves]
+        fresh = [key not in self.released for key in keys]
+        self.released.update(key for key, new in zip(keys, fresh) if new)
+        self.blocked_moves = [move for move, new in zip(self.blocked_moves, fresh) if not new]
+        return any(fresh)
+
+    def _nearest_frontier(self, known: KnownMap, lattice: MoveLattice, position) -> tuple[Plan | None, str]:
         goals, any_frontier = frontier_goals(known.grid, known.origin, known.resolution, lattice,
                                              self.memory.blacklisted(known.grid, known.resolution))
         node = lattice.search(goals)
+        if node is None and self._release_blocked_moves():
+            lattice = self.lattice(known, position)  # the same nodes, fewer blocked moves
+            node = lattice.search(goals)
         if node is None:
             blacklisted_left = lattice.search(any_frontier & ~goals) is not None
             return None, ONLY_BLACKLISTED_FRONTIERS if blacklisted_left else NO_REACHABLE_FRONTIER
@@ -137,7 +155,7 @@ class BestPositionPlanner(FrontierPlanner):
                     continue
                 self.used.add(key)
                 return Plan(lattice.moves_to(node), lattice.position(node), self.name), ""
-        return self._nearest_frontier(known, lattice)
+        return self._nearest_frontier(known, lattice, position)
 
 
 PLANNERS = {"frontier": FrontierPlanner, "best-position": BestPositionPlanner}

@@ -12,7 +12,7 @@ from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, close_with_frame, make_world
 from mav_explore_planning.agents import FrontierAgent, RandomAgent
 from mav_explore_planning.frontiers import FrontierMemory, frontier_mask
-from mav_explore_planning.lattice import MoveLattice
+from mav_explore_planning.lattice import COMFORT_M, MoveLattice
 from mav_explore_planning.mission import STEP_BUDGET, FlownMove, Mission, MissionConfig, SimulatedIO
 from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, ONLY_BLACKLISTED_FRONTIERS, BestPositionPlanner, \
     FrontierPlanner, KnownMap, planning_clearance
@@ -98,6 +98,54 @@ def test_tiny_frontiers_are_noise():
     assert not frontier_mask(known).any()
     known[10:12, 10:12] = UNKNOWN  # 8 frontier voxels around it
     assert frontier_mask(known).sum() == 8
+
+
+def test_the_narrow_mouth_of_a_passage_onto_unknown_space_is_a_frontier():
+    """A passage a little wider than the robot, seen at an angle, shows 3 or 4 frontier voxels: dropping them as
+    noise ended the baseline's mission on the TurtleBot 4 maze with a room unseen (premature_end)."""
+    known = np.full((20, 40), UNKNOWN, dtype=np.uint8)
+    known[:, :20] = FREE
+    known[:, 19] = OCCUPIED
+    known[9:12, 19] = FREE  # a 0.6 m opening in the wall onto 20 x 20 unknown voxels
+    assert frontier_mask(known)[9:12, 19].all() and frontier_mask(known).sum() == 3
+    known[:, 21:] = OCCUPIED  # behind it only a one-voxel-deep slot: noise
+    assert not frontier_mask(known).any()
+
+
+def test_moves_blocked_around_the_robot_are_let_back_once_rather_than_ending_the_mission_as_complete():
+    """willow-full, spawn seed 11: the collided moves out of a nook cut the robot off from every frontier and
+    the mission ended as complete at 0.44 coverage."""
+    known = np.full((30, 30), FREE, dtype=np.uint8)
+    known[:, 25:] = UNKNOWN
+    known_map, start = KnownMap(known, (0.0, 0.0), RES), np.array([2.0, 3.0])
+    planner = FrontierPlanner(RADIUS)
+    for action in range(4):
+        planner.collided(start, action)
+    plan, reason = planner.plan(known_map, start)
+    assert plan is not None and reason == ""
+    for action in range(4):  # they collide again: now they stay out
+        planner.collided(start, action)
+    plan, reason = planner.plan(known_map, start)
+    assert plan is None and reason == NO_REACHABLE_FRONTIER
+
+
+def test_a_plan_keeps_the_comfortable_clearance_where_a_way_has_it():
+    """A wall with a 0.6 m door (passable with the robot's radius to the cells' centres, no more) on the
+    straight way and a 1.6 m door 2 m aside: the plan takes the wide door (most collisions were moves that kept
+    just the radius), and the narrow one when it is the only way."""
+    known = np.full((40, 40), FREE, dtype=np.uint8)
+    known[:, 20] = OCCUPIED
+    known[18:21, 20] = FREE  # narrow door, centred on y = 3.9 m
+    known[2:10, 20] = FREE   # wide door, y = 0.4-2.0 m
+    start, goal = (2.0, 3.9), (6.0, 3.9)
+    plan = FrontierPlanner(RADIUS).plan_to(KnownMap(known, (0.0, 0.0), RES), start, goal, "test")
+    points, end = swept_points(start, plan.moves)
+    assert np.hypot(*(end - goal)) <= 0.05 + 1e-9
+    assert distance_to_occupied(known, points).min() >= RADIUS + COMFORT_M - RES / 4 - 1e-6
+    known[2:10, 20] = OCCUPIED
+    plan = FrontierPlanner(RADIUS).plan_to(KnownMap(known, (0.0, 0.0), RES), start, goal, "test")
+    points, end = swept_points(start, plan.moves)
+    assert np.hypot(*(end - goal)) <= 0.05 + 1e-9 and distance_to_occupied(known, points).min() < RADIUS
 
 
 def closed_world(with_window: bool = False) -> World:
