@@ -1,11 +1,12 @@
-"""`mav-explore demo` (`make demo`): an exploration mission on a real map, as a user would run it in four
-terminals.
+"""`mav-explore demo` (`make demo`): an exploration mission on a real map, as a user would run it with the
+package's launch files.
 
-recorder_node, mapper_node (simulating the map), policy_server_node (the shipped model) and explore_node (the
-DQN as local agent, the best-position planner, one mission at start) run as processes of their own; the mission
-is recorded to an MCAP bag. When explore_node has ended the mission, this process reads the bag back, draws the
-coverage curve and the trajectory from the mapper's recorded answers over the last map it published, checks the
-bag, and prints a summary line.
+record.launch.xml (recorder_node) and mission.launch.xml (mapper_node simulating the map, policy_server_node
+serving the shipped model, explore_node) run under this project's launcher, every node its own process. Once the
+recorder records the mission's topics, this process sends explore_node an `explore` goal (the DQN as local agent,
+the best-position planner by default) and follows its feedback; when the mission has ended, it stops the nodes,
+reads the bag back, draws the coverage curve and the trajectory from the mapper's recorded answers over the last
+map it published, checks the bag, and prints a summary line.
 """
 from __future__ import annotations
 
@@ -36,17 +37,36 @@ def add_parser(commands) -> None:
     parser.set_defaults(run=run)
 
 
+def mission_nodes(args, bag: Path, topics: tuple[str, ...]) -> list:
+    """The recorder first, then the mission's nodes, as the package's launch files start them."""
+    from mav_explore_cli.launch import launch_file_path, read_launch_file
+    recorder = read_launch_file(launch_file_path("record.launch.xml"),
+                                {"output": str(bag), "topics": f"[{', '.join(topics)}]"})
+    mission = {"world": args.world, "seed": str(args.seed), "map_period": "0.5", "agent": args.agent,
+               "planner": args.global_planner, "max_steps": str(args.steps)}
+    if args.model:
+        mission["checkpoint"] = str(args.model.resolve())
+    return recorder + read_launch_file(launch_file_path("mission.launch.xml"), mission)
+
+
 def run(args) -> int:
+    import rclpy
+    from mav_explore_msgs.action import Explore
     from mav_explore_msgs.msg import StepResult
     from nav_msgs.msg import OccupancyGrid
-    from nav_msgs.msg import Path as PathMessage
+    from rclpy.action import ActionClient
+    from rclpy.node import Node
     from rclpy.serialization import deserialize_message
+    from std_srvs.srv import SetBool
 
     from mav_explore_bag.reader import BagReader, check
+    from mav_explore_bag.recorder_node import is_recording
     from mav_explore_cli import evaluate, plots
-    from mav_explore_cli.processes import NodeProcess, mapper_session
+    from mav_explore_cli.launch import Supervisor
+    from mav_explore_mapper.interface import MAP_QOS, MAP_TOPIC
     from mav_explore_mapper.ros_messages import occupancy_from_grid_message
     from mav_explore_mapper.worlds import make_world
+    from mav_explore_planning.explore_node import EXPLORE_ACTION, PAUSE_SERVICE
 
     args.output.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
@@ -57,33 +77,58 @@ def run(args) -> int:
         if old.exists():
             shutil.rmtree(old)
     topics = ("/step_result", "/action", "/map", "/pose", "/exploration_path")
-    recorder_args = ["-p", f"output:={bag}", "-p", "discovery_period:=0.1", "-p", f"topics:=[{', '.join(topics)}]"]
-    mapper_args = ["-p", f"world:={args.world}", "-p", "map_period:=0.5", "-p", f"seed:={args.seed}"]
-    explorer_args = ["-p", f"agent:={args.agent}", "-p", f"global_planner:={args.global_planner}", "-p",
-                     f"max_steps:={args.steps}", "-p", "start_on_launch:=true"]
-    with mapper_session("mav_explore_demo", logs, mapper_args, recorder_args, topics[:3]) as (node, client):
-        paths: list[PathMessage] = []
-        node.create_subscription(PathMessage, "exploration_path", paths.append, 1)  # for the progress bar only
-        helpers = []
-        try:
-            if args.agent == "dqn":
-                model = ["-p", f"checkpoint:={args.model.resolve()}"] if args.model else []
-                helpers.append(NodeProcess.ros2_run("policy_server_node", model, logs))  # explore_node waits for it
-            explorer = NodeProcess.ros2_run("explore_node", explorer_args, logs)
-            helpers.append(explorer)
-            bar = tqdm(total=args.steps, desc="exploring", unit="step")
-            while explorer.proc.poll() is None:
-                client.spin_until(lambda: explorer.proc.poll() is not None or
-                                  (paths and len(paths[-1].poses) - 1 > bar.n), "explore_node", 60.0)
-                if paths:
-                    bar.update(len(paths[-1].poses) - 1 - bar.n)
-            bar.close()
-            if explorer.proc.returncode != 0:
-                raise SystemExit(f"demo: explore_node exited {explorer.proc.returncode}:\n{explorer.output()[-2000:]}")
-        finally:
-            for process in reversed(helpers):
-                process.stop(timeout=10.0)
-    exit_codes = {process.name: process.proc.returncode for process in helpers}
+    # A batch job: the nodes get time to exit cleanly (the bag finished), not the 2 s of an interactive launch.
+    supervisor = Supervisor(mission_nodes(args, bag, topics), logs, echo=None, grace=10.0)
+    rclpy.init()
+    node = Node("mav_explore_demo")
+    try:
+        supervisor.start()
+
+        def spin_until(condition, what: str, timeout: float) -> None:
+            deadline = time.monotonic() + timeout
+            while not condition():
+                if not supervisor.watch():
+                    raise SystemExit(f"demo: a node ended while waiting for {what}: {supervisor.exit_codes}; logs "
+                                     f"in {logs}")
+                if time.monotonic() > deadline:
+                    raise SystemExit(f"demo: no {what} within {timeout:.0f} s; logs in {logs}")
+                rclpy.spin_once(node, timeout_sec=0.05)
+
+        explore = ActionClient(node, Explore, EXPLORE_ACTION)
+        pause = node.create_client(SetBool, PAUSE_SERVICE)
+        maps = []
+        node.create_subscription(OccupancyGrid, MAP_TOPIC, maps.append, MAP_QOS)
+
+        def set_paused(paused: bool) -> None:
+            answer = pause.call_async(SetBool.Request(data=paused))
+            spin_until(answer.done, "answer of pause_exploration", 30.0)
+
+        # The bag must hold the whole mission: explore_node publishes `action` only once a mission has started,
+        # so the mission starts paused (after its reset) and goes on once the recorder takes `action` too.
+        spin_until(lambda: explore.server_is_ready() and pause.service_is_ready() and
+                   is_recording(node, ("/step_result", "/map")), "explore action server and recorder", 180.0)
+        set_paused(True)
+        bar = tqdm(total=args.steps, desc="exploring", unit="step")
+        sent = explore.send_goal_async(Explore.Goal(max_steps=args.steps, global_planner=args.global_planner),
+                                       feedback_callback=lambda f: bar.update(f.feedback.steps - bar.n))
+        spin_until(sent.done, "answer to the explore goal", 30.0)
+        if not sent.result().accepted:
+            raise SystemExit("demo: explore_node refused the mission")
+        spin_until(lambda: is_recording(node, topics), "recorder on every mission topic", 60.0)
+        set_paused(False)
+        finished = sent.result().get_result_async()
+        while not finished.done():  # feedback every 10 steps: a mission that stops answering is reported
+            steps = bar.n
+            spin_until(lambda: finished.done() or bar.n > steps, "mission progress", 60.0)
+        bar.close()
+        mission = finished.result().result
+        maps_at_end = len(maps)
+        spin_until(lambda: len(maps) > maps_at_end, "map after the mission", 10.0)  # the bag's last map is final
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        failure = supervisor.stop()
+    exit_codes = supervisor.exit_codes
     # What happened, from the bag (the recorder has stopped, so it is whole): every answer of the mapper, and
     # the last map it published.
     results, maps = [], []
@@ -94,8 +139,6 @@ def run(args) -> int:
             maps.append(deserialize_message(message.data, OccupancyGrid))
     episode = results[-1].episode_id  # the mission's: explore_node started a new episode
     results = sorted((r for r in results if r.episode_id == episode), key=lambda r: r.step_id)
-    ended = next((line.split("mission ended (", 1)[1].split(")", 1)[0] for line in explorer.output().splitlines()
-                  if "mission ended (" in line), "")
     coverage = np.array([r.coverage for r in results])
     poses = np.array([(r.pose.position.x, r.pose.position.y) for r in results])
     known, origin, resolution = occupancy_from_grid_message(maps[-1])
@@ -105,7 +148,7 @@ def run(args) -> int:
                           title=f"{label}: {len(results) - 1} steps, coverage {coverage[-1]:.2f}")
     healthy, report, contents = check(bag)
     reached = np.nonzero(coverage >= 0.9)[0]
-    summary = {"world": args.world, "agent": label, "steps": len(results) - 1, "mission": ended,
+    summary = {"world": args.world, "agent": label, "steps": len(results) - 1, "mission": mission.end_reason,
                "final_coverage": round(float(coverage[-1]), 4),
                "steps_to_90": int(reached[0]) if reached.size else None,
                "collisions": int(sum(r.collision for r in results)), "wall_s": round(time.monotonic() - started, 1),
@@ -116,5 +159,5 @@ def run(args) -> int:
         print(line)
     print(f"replay it: replay_node --ros-args -p bag:={bag}   or: mav-explore bag export {bag}")
     print(f"demo: {label} on {args.world.split('/')[-1]}: coverage {coverage[-1]:.3f} after {len(results) - 1} "
-          f"steps (mission ended: {ended or 'not reported'}), {summary['collisions']} collisions, {summary['wall_s']} s")
-    return 0 if healthy and not any(exit_codes.values()) else 1
+          f"steps (mission ended: {mission.end_reason}), {summary['collisions']} collisions, {summary['wall_s']} s")
+    return 0 if healthy and not failure else 1

@@ -5,9 +5,11 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Callable
 
 PACKAGE = "mav_explore"
 
@@ -23,15 +25,33 @@ def ros2_run_path(executable: str, package: str = PACKAGE) -> str:
 
 
 class NodeProcess:
-    """A command in its own process, its output kept in a log file for error messages."""
+    """A command in its own process, its output kept in a log file for error messages and, with `echo`, handed
+    line by line to `echo` as well (a launcher prefixing every node's lines)."""
 
-    def __init__(self, name: str, command: list[str], log_dir: Path, env: dict | None = None):
+    def __init__(self, name: str, command: list[str], log_dir: Path, env: dict | None = None,
+                 echo: Callable[[str], None] | None = None):
         self.name = name
         log_dir.mkdir(parents=True, exist_ok=True)
-        self.log = log_dir / f"{name}-{time.monotonic_ns()}.log"
-        with open(self.log, "wb") as out:
-            self.proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                         env={**os.environ, **(env or {})})
+        self.log = log_dir / f"{name.replace('/', '_')}-{time.monotonic_ns()}.log"
+        env = {**os.environ, **(env or {})}
+        self._relay = None
+        if echo is None:
+            with open(self.log, "wb") as out:
+                self.proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                             env=env)
+        else:
+            # Unbuffered, so that a line reaches the screen when the node prints it, not when a buffer fills.
+            self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, env={**env, "PYTHONUNBUFFERED": "1"})
+            self._relay = threading.Thread(target=self._relay_lines, args=(open(self.log, "wb"), echo), daemon=True)
+            self._relay.start()
+
+    def _relay_lines(self, log, echo: Callable[[str], None]) -> None:
+        with log as out:
+            for line in self.proc.stdout:
+                out.write(line)
+                out.flush()
+                echo(line.decode(errors="replace").rstrip("\r\n"))
 
     @classmethod
     def ros2_run(cls, executable: str, ros_args: list[str] = (), log_dir: Path = Path("/tmp"),
@@ -55,14 +75,33 @@ class NodeProcess:
         if self.proc.poll() is not None:
             return 0.0
         start = time.monotonic()
-        self.proc.send_signal(sig)
+        killed = stop_all([self], sig, timeout)
+        return float("inf") if killed else time.monotonic() - start
+
+    def wait_output(self) -> None:
+        """Once the process has exited: wait until its last lines are logged (and echoed)."""
+        if self._relay is not None:
+            self._relay.join(timeout=5.0)
+
+
+def stop_all(processes: list[NodeProcess], sig: int = signal.SIGINT, timeout: float = 2.0) -> list[NodeProcess]:
+    """Signal every process still running at once (by PID), give them `timeout` seconds together, kill the rest.
+    Returns the processes that had to be killed."""
+    running = [process for process in processes if process.proc.poll() is None]
+    for process in running:
+        process.proc.send_signal(sig)
+    deadline = time.monotonic() + timeout
+    killed = []
+    for process in running:
         try:
-            self.proc.wait(timeout=timeout)
+            process.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-            return float("inf")
-        return time.monotonic() - start
+            process.proc.kill()
+            killed.append(process)
+    for process in running:
+        process.proc.wait()
+        process.wait_output()
+    return killed
 
 
 @contextmanager
