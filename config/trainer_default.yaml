@@ -1,5 +1,6 @@
 # The tuned default (measured against the thesis preset in the README): noisy nets instead of epsilon-greedy,
-# 3-step returns, a smaller learning rate, more updates per step, a slower target and a 200k buffer.
+# 3-step returns, a smaller learning rate, more updates per step, a slower target and a 200k buffer; the
+# window pooled to 0.8 m cells with its centre at full resolution beside it (networks.py).
 # mav-explore train   |   trainer_node --ros-args --params-file config/trainer_default.yaml
 trainer_node:
   ros__parameters:
@@ -20,3 +21,5 @@ trainer_node:
     n_step: 3
     atoms: 1
     max_grad_norm: 10.0
+    pool: 4
+    centre: true

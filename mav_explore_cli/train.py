@@ -18,9 +18,9 @@ from pathlib import Path
 
 # What a run writes into its folder (training.Trainer; learning-curve's picture by default): --overwrite removes
 # these, and only in a folder that holds a checkpoint or a model.
-RUN_OUTPUTS = ("checkpoint.pt", "model.pt", "evaluations.json", "eval_coverage.png", "learning_curve.png",
-               "tensorboard")
-RUN_MARKERS = ("checkpoint.pt", "model.pt")
+RUN_OUTPUTS = ("checkpoint.pt", "model.pt", "model.zip", "evaluations.json", "eval_coverage.png",
+               "learning_curve.png", "tensorboard")
+RUN_MARKERS = ("checkpoint.pt", "model.pt", "model.zip")
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -43,6 +43,9 @@ def whole_number(low: int):
 def add_parser(commands) -> None:
     parser = commands.add_parser("train", help="train the DQN in-process", description=__doc__,
                                  formatter_class=_HelpFormatter)
+    parser.add_argument("--algo", choices=("dqn", "sb3-dqn", "sb3-ppo", "sb3-a2c"), default="dqn",
+                        help="our Rainbow-style DQN, or a Stable-Baselines3 learner on the same environment, input "
+                             "and evaluation (mav_explore_rl/peers.py; the preset's settings are ours only)")
     parser.add_argument("--preset", choices=("default", "thesis"), default="default",
                         help="config/trainer_<preset>.yaml (thesis: its Table 3.1)")
     parser.add_argument("--config", type=Path, help="a trainer YAML of your own instead of the preset")
@@ -169,6 +172,14 @@ def run(args) -> int:
             except WorldSpecError as exc:
                 raise ValueError(f"--world '{args.world}': {exc}") from exc
             check_run_folder(args.out, args.overwrite)
+        if args.algo != "dqn":
+            if args.resume is not None or args.demo_steps:
+                raise ValueError(f"--algo {args.algo} takes neither --resume nor --demo-steps")
+            if args.overwrite:
+                clear_run(args.out)
+            from mav_explore_rl.peers import train_peer
+            print(json.dumps(train_peer(args.algo, run_config, args.out), indent=2))
+            return 0
         trainer = Trainer(learner_config, run_config, args.resume or args.out, resume=args.resume)
         if args.resume is not None and trainer.learner.steps >= trainer.run_config.steps:
             raise ValueError(f"the run in '{args.resume}' is already at {trainer.learner.steps:,} steps, --steps "

@@ -3,13 +3,20 @@
 Four moves (up +y, down -y, right +x, left -x; 0.5 m). The observation is the last `frames` 2-channel binary
 frames of the local submap (known mask, walls), stacked oldest first: (8, 128, 128) uint8 by default.
 
-Reward (thesis §3.4): newly discovered voxels / reward_scale; a collision warning gives collision_reward instead,
-whatever was discovered; every step without discoveries costs idle_penalty times the number of such steps in a
-row. Episodes (§3.5) terminate after max_idle_steps steps in a row without discoveries or more than
-max_consecutive_collisions collisions in a row, and are truncated at max_episode_steps.
+Two sets of rules (EnvConfig, ENV_PRESETS):
+- `thesis` (§3.4, §3.5): newly discovered voxels / reward_scale; a collision warning gives -20 instead, whatever
+  was discovered; every step without discoveries costs 0.1 times the number of such steps in a row; episodes
+  terminate after 30 steps in a row without discoveries or more than 5 collisions in a row, truncated at 500.
+  Idling out costs 46.5, crashing out at least 120, so no ending is a shortcut.
+- `default`: rewards in the loss's scale and nothing that depends on a counter the agent cannot see. Discovery
+  as in the thesis (a discovering step earns a median +0.29), a collision -1, a step without discoveries a
+  constant -0.01; the idle and collision limits end the episode as a truncation (bootstrapped, like the step
+  budget), so no value depends on how long the robot has idled; and the shield masks every move the known map
+  already shows blocked (mav_explore_rl.shield). Under the thesis' rules a collision was 70 median discoveries
+  and the idle penalty reached -3 a step: the mean reward per step was negative and Huber losses nearly L1.
 
-The defaults make no ending a shortcut: idling out costs 0.1 * (1 + ... + 30) = 46.5, crashing out at least
-6 * 20 = 120, so an agent that can no longer discover anything prefers to wait for the end rather than to crash.
+`info["allowed"]` holds the four moves the policy may choose: the shield's (all four without it), less the move
+the mapper just refused.
 """
 from __future__ import annotations
 
@@ -24,6 +31,7 @@ import numpy as np
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.commands import ACTION_NAMES, StepOutput
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, DenoiseFn, FrameStack, observation_frame
+from mav_explore_rl.shield import ALL_ALLOWED, allowed_from_output
 
 GENERATED_KINDS = ("primitives", "rooms")
 
@@ -31,14 +39,18 @@ GENERATED_KINDS = ("primitives", "rooms")
 @dataclass(frozen=True)
 class EnvConfig:
     reward_scale: float = 100.0  # new voxels per unit of reward (the thesis scaled "in a magnitude of 100")
-    collision_reward: float = -20.0
-    idle_penalty: float = 0.1  # times the number of steps in a row without discoveries
+    collision_reward: float = -1.0
+    idle_penalty: float = 0.01  # per step without discoveries (times the steps in a row when idle_penalty_grows)
+    idle_penalty_grows: bool = False
     max_idle_steps: int = 30
-    max_consecutive_collisions: int = 5  # terminate when exceeded
+    max_consecutive_collisions: int = 5  # the episode ends when exceeded
+    limits_terminate: bool = False  # the idle and collision limits terminate (thesis) or truncate the episode
     max_episode_steps: int = 500
-    world_change_steps: int = 10_000  # generated worlds change after this many steps (0: never)
+    world_change_steps: int = 1  # generated worlds change after this many steps (0: never; 1: every episode)
     frames: int = 4
     wall_threshold: float = DEFAULT_WALL_THRESHOLD
+    shield: bool = True  # mask the moves the known map already shows blocked
+    shield_clearance: float = 0.3  # what a move must keep from known obstacles (the planners' robot radius)
 
     def __post_init__(self) -> None:
         """Refuse values no episode can be run with, naming the field."""
@@ -48,22 +60,32 @@ class EnvConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"EnvConfig.{name} must be a whole number >= {low}, got {value!r}")
-        for name in ("reward_scale", "collision_reward", "idle_penalty", "wall_threshold"):
+        for name in ("reward_scale", "collision_reward", "idle_penalty", "wall_threshold", "shield_clearance"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"EnvConfig.{name} must be a finite number, got {value!r}")
         if self.reward_scale <= 0:
             raise ValueError(f"EnvConfig.reward_scale must be > 0, got {self.reward_scale}")
-        if self.idle_penalty < 0:
-            raise ValueError(f"EnvConfig.idle_penalty must be >= 0, got {self.idle_penalty}")
+        for name in ("idle_penalty", "shield_clearance"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.wall_threshold <= 255:
             raise ValueError(f"EnvConfig.wall_threshold must be in (0, 255], got {self.wall_threshold}")
+
+
+ENV_PRESETS = {
+    "default": EnvConfig(),
+    "thesis": EnvConfig(collision_reward=-20.0, idle_penalty=0.1, idle_penalty_grows=True, limits_terminate=True,
+                        world_change_steps=10_000, shield=False),
+}
 
 
 def step_reward(config: EnvConfig, new_voxels: int, collision: bool, idle_steps: int) -> float:
     """The reward of one step; `idle_steps` counts this step if it discovered nothing."""
     reward = config.collision_reward if collision else new_voxels / config.reward_scale
-    return reward - config.idle_penalty * idle_steps
+    if idle_steps == 0:
+        return reward
+    return reward - config.idle_penalty * (idle_steps if config.idle_penalty_grows else 1)
 
 
 class EpisodeRules:
@@ -83,9 +105,10 @@ class EpisodeRules:
         self.idle_steps = 0 if new_voxels > 0 else self.idle_steps + 1
         self.collisions_in_a_row = self.collisions_in_a_row + 1 if collision else 0
         reward = step_reward(self.config, new_voxels, collision, self.idle_steps)
-        terminated = (self.idle_steps >= self.config.max_idle_steps
-                      or self.collisions_in_a_row > self.config.max_consecutive_collisions)
-        return reward, terminated, not terminated and self.steps >= self.config.max_episode_steps
+        limit = (self.idle_steps >= self.config.max_idle_steps
+                 or self.collisions_in_a_row > self.config.max_consecutive_collisions)
+        terminated = limit and self.config.limits_terminate
+        return reward, terminated, not terminated and (limit or self.steps >= self.config.max_episode_steps)
 
 
 def resolve_denoiser(denoiser: DenoiseFn | str | None) -> DenoiseFn | None:
@@ -190,8 +213,20 @@ class MavExploreEnv(gym.Env):
         return observation_frame(output.esdf, output.occupancy, output.max_distance, self.config.wall_threshold,
                                  self.denoiser)
 
+    def allowed(self, output: StepOutput) -> np.ndarray:
+        """(4,) bool: the moves the policy may choose after `output` (module docstring)."""
+        allowed = (allowed_from_output(output, self.config.shield_clearance) if self.config.shield
+                   else ALL_ALLOWED.copy())
+        if output.collision and self._last_action >= 0:
+            allowed[self._last_action] = False
+            if not allowed.any():  # the shield blocks all but the refused move: the true world decides
+                allowed = ALL_ALLOWED.copy()
+                allowed[self._last_action] = False
+        return allowed
+
     def _info(self, output: StepOutput) -> dict:
         return {"new_voxels": output.new_voxels, "collision": output.collision, "coverage": output.coverage,
+                "allowed": self.allowed(output),
                 "coverage_connected": output.coverage_connected,
                 "pose": np.array(output.pose), "known_voxels": output.known_voxels,
                 "episode_step": self.rules.steps, "idle_steps": self.rules.idle_steps,

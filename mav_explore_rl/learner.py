@@ -5,7 +5,15 @@ acts on observations; training loops (`mav-explore train`, trainer_node) only fe
 
 A move the mapper just refused leaves the observation almost unchanged, so a greedy policy would repeat it:
 actions are masked — the last action is never chosen again right after it collided — when acting (greedy or
-random) and in the bootstrap target's argmax.
+random) and in the bootstrap target's argmax. The environment's shield (mav_explore_rl.shield) adds the moves
+the known map already shows blocked to the same mask (`allowed`).
+
+Exploration before learning starts is uniformly random among the allowed moves (the untrained network would
+act as one fixed random policy: with noisy nets, two actions 76 % / 24 % of the time and the other two never);
+noisy layers draw new noise at every training decision, not only at every update.
+
+Demonstrations (DQfD, Hester et al. 2018): transitions flagged as a teacher's add the large-margin loss
+max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E), weighted by `demo_weight`, to their n-step TD loss.
 """
 from __future__ import annotations
 
@@ -50,7 +58,10 @@ class LearnerConfig:
     observation: str = "thesis"  # or "extended": the head also sees the last action and the collision flag
     mask_refused: bool = True
     pool: int = 4  # the 128 x 128 window seen as 32 x 32 cells of 0.8 m (see networks.py for the costs)
+    centre: bool = False  # also the window's centre at full resolution (networks.py); the default preset's
     hidden: int = 128
+    demo_margin: float = 0.8  # DQfD's expert margin
+    demo_weight: float = 1.0  # DQfD's lambda_2: the large-margin loss's weight on demonstrations
 
     def __post_init__(self) -> None:
         positive = ("learning_rate", "batch_size", "buffer_size", "train_freq", "target_update", "total_steps",
@@ -76,6 +87,20 @@ def refused_actions(last_actions: np.ndarray, collisions: np.ndarray) -> np.ndar
     return np.where(np.asarray(collisions, dtype=bool), np.asarray(last_actions), -1)
 
 
+def allowed_actions(last_actions, collisions, allowed=None, mask_refused: bool = True) -> np.ndarray:
+    """(B, 4) bool: the moves each state may choose: `allowed` (all, when None), less the refused move; a state
+    left with none gets all but the refused one back (the true world decides)."""
+    last_actions = np.asarray(last_actions)
+    mask = np.ones((len(last_actions), ACTIONS), dtype=bool) if allowed is None else np.array(allowed, dtype=bool)
+    refused = refused_actions(last_actions, collisions) if mask_refused else np.full(len(mask), -1)
+    rows = np.nonzero(refused >= 0)[0]
+    mask[rows, refused[rows]] = False
+    empty = ~mask.any(axis=1)
+    mask[empty] = True
+    mask[empty & (refused >= 0), refused[empty & (refused >= 0)]] = False
+    return mask
+
+
 def linear_schedule(start: float, end: float, duration: float, step: int) -> float:
     return end if duration <= 0 else start + (end - start) * min(step / duration, 1.0)
 
@@ -89,7 +114,7 @@ class DQNLearner:
         torch.manual_seed(seed)
         self.online = QNetwork(channels, size, extras=config.observation == "extended", dueling=config.dueling,
                                noisy=config.noisy, atoms=config.atoms, pool=config.pool, hidden=config.hidden,
-                               sigma0=config.sigma0).to(self.device)
+                               sigma0=config.sigma0, centre=config.centre).to(self.device)
         self.target = copy.deepcopy(self.online)
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, eps=1.5e-4,
                                           fused=True)  # one kernel for all parameters: ~1 ms less per update
@@ -131,20 +156,24 @@ class DQNLearner:
             finally:
                 self.online.train()
 
-    def act(self, images, last_actions, collisions, greedy: bool = False) -> np.ndarray:
-        """One action per observation: the best Q-value among the allowed moves, or (epsilon-greedy, training
-        only) a random allowed move."""
-        q = self.q_values(images, last_actions, collisions, greedy)
-        refused = refused_actions(last_actions, collisions) if self.config.mask_refused else np.full(len(q), -1)
-        rows = np.nonzero(refused >= 0)[0]
-        q[rows, refused[rows]] = -np.inf
-        actions = q.argmax(axis=1)
-        epsilon = 0.0 if greedy else self.epsilon()
-        if epsilon > 0.0:
-            explore = self.rng.random(len(q)) < epsilon
-            for i in np.nonzero(explore)[0]:
-                allowed = [a for a in range(ACTIONS) if a != refused[i]]
-                actions[i] = allowed[int(self.rng.integers(len(allowed)))]
+    def act(self, images, last_actions, collisions, greedy: bool = False, allowed=None) -> np.ndarray:
+        """One action per observation: the best Q-value among the allowed moves (`allowed`: (B, 4) bool, the
+        shield's; allowed_actions), or (training only) a random allowed move: every move before learning starts,
+        with probability epsilon after (epsilon-greedy)."""
+        mask = allowed_actions(last_actions, collisions, allowed, self.config.mask_refused)
+        epsilon = 0.0 if greedy else (1.0 if self.steps < self.config.learning_starts else self.epsilon())
+        explore = self.rng.random(len(mask)) < epsilon
+        if explore.all():
+            actions = np.zeros(len(mask), dtype=np.int64)
+        else:
+            if self.config.noisy and not greedy:
+                self.online.reset_noise()
+            q = self.q_values(images, last_actions, collisions, greedy)
+            q[~mask] = -np.inf
+            actions = q.argmax(axis=1)
+        for i in np.nonzero(explore)[0]:
+            choices = np.nonzero(mask[i])[0]
+            actions[i] = choices[int(self.rng.integers(len(choices)))]
         return actions
 
     # --------------------------------------------------------------------------------------------- learning
@@ -152,6 +181,8 @@ class DQNLearner:
         """One gradient step on a replay batch; returns the loss and the |TD errors| for the priorities."""
         c = self.config
         images, last_actions, collisions = self._tensors(batch.observations, batch.last_actions, batch.collisions)
+        next_allowed = torch.as_tensor(allowed_actions(batch.next_last_actions, batch.next_collisions,
+                                                       batch.next_allowed, c.mask_refused), device=self.device)
         next_images, next_last, next_collisions = self._tensors(batch.next_observations, batch.next_last_actions,
                                                                 batch.next_collisions)
         actions = torch.as_tensor(batch.actions, dtype=torch.int64, device=self.device)
@@ -164,11 +195,7 @@ class DQNLearner:
         with torch.no_grad():
             selector = self.online if c.double else self.target
             next_q = self._expected(selector, next_images, next_last, next_collisions)
-            if c.mask_refused:
-                refused = torch.where(next_collisions, next_last, torch.full_like(next_last, -1))
-                rows = torch.nonzero(refused >= 0).flatten()
-                next_q[rows, refused[rows]] = -torch.inf
-            next_actions = next_q.argmax(dim=1)
+            next_actions = next_q.masked_fill(~next_allowed, -torch.inf).argmax(dim=1)
             target_out = self.target(next_images, next_last, next_collisions)
         out = self.online(images, last_actions, collisions)
         rows = torch.arange(len(actions), device=self.device)
@@ -177,6 +204,8 @@ class DQNLearner:
             chosen = out[rows, actions]
             errors = chosen - target
             losses = F.smooth_l1_loss(chosen, target, reduction="none")
+            if batch.demonstrations.any():
+                losses = losses + c.demo_weight * self._margin_losses(out, actions, batch)
         else:
             target_dist = self._projected(target_out[rows, next_actions].softmax(dim=1), returns, discounts)
             log_p = out[rows, actions].log_softmax(dim=1)
@@ -198,13 +227,27 @@ class DQNLearner:
             return []
         losses = []
         for _ in range(self.steps // c.train_freq - before // c.train_freq):
-            batch = replay.sample(c.batch_size, self.rng, beta=self.beta(), pool=c.pool)
+            batch = replay.sample(c.batch_size, self.rng, beta=self.beta(), pool=c.pool, centre=c.centre)
             result = self.update(batch)
             replay.update_priorities(batch.indices, result["td_errors"])
             losses.append(result["loss"])
         if before // c.target_update != self.steps // c.target_update:
             self.sync_target()
         return losses
+
+    def _margin_losses(self, q: torch.Tensor, actions: torch.Tensor, batch) -> torch.Tensor:
+        """DQfD's large-margin loss per sample (0 where the action was not a teacher's); only moves allowed in
+        the state compete with the teacher's."""
+        c = self.config
+        allowed = torch.as_tensor(allowed_actions(batch.last_actions, batch.collisions, batch.allowed,
+                                                  c.mask_refused), device=self.device)
+        allowed[torch.arange(len(actions), device=self.device), actions] = True
+        margins = torch.full_like(q, c.demo_margin)
+        margins.scatter_(1, actions[:, None], 0.0)
+        best = (q + margins).masked_fill(~allowed, -torch.inf).max(dim=1).values
+        chosen = q.gather(1, actions[:, None]).squeeze(1)
+        demonstrations = torch.as_tensor(batch.demonstrations, device=self.device)
+        return torch.where(demonstrations, best - chosen, torch.zeros_like(chosen))
 
     def _projected(self, probabilities: torch.Tensor, returns: torch.Tensor, discounts: torch.Tensor):
         """C51: the target distribution r + gamma^k z projected back onto the fixed support."""

@@ -10,6 +10,12 @@ with the lean stack on 8 x 32 x 32 (pool 4, hidden 128): the default, since thro
 before columns, brought that update to 9 ms on an idle machine; a greedy batch-1 decision takes about 0.7 ms. Inputs pooled to less than 32 cells
 get a small two-layer torso (the tiny test environments). With the extended observation the head also sees the
 last action (one-hot) and whether it was refused.
+
+Two views (`centre`): the pooled window alone cannot tell a safe near-wall move from a collision (at 0.8 m cells
+a 1.2 m door shows no free cell in a quarter of window alignments, and ten known rooms worlds fall apart into
+ten pieces), so the centre of the window at full resolution, as many cells as the pooled view has (32 x 32:
+6.4 m around the robot), is stacked beside it as more channels. The torso is the same lean one, so the cost
+barely changes; pool 2 with the Nature torso would cost four times as much per update.
 """
 from __future__ import annotations
 
@@ -68,7 +74,19 @@ def max_pool(images: torch.Tensor, k: int) -> torch.Tensor:
     return pooled
 
 
-def _torso(channels: int, size: int) -> nn.Sequential:
+def centre_crop(images: torch.Tensor, cells: int) -> torch.Tensor:
+    """The `cells` x `cells` centre of the window (the robot sits in cell size // 2)."""
+    low = (images.shape[-1] - cells) // 2
+    return images[..., low:low + cells, low:low + cells]
+
+
+def network_input(images: torch.Tensor, pool: int, centre: bool) -> torch.Tensor:
+    """Full windows (B, C, size, size) -> what the torso sees: pooled, and with the centre view beside it."""
+    pooled = max_pool(images, pool) if pool > 1 else images
+    return torch.cat([pooled, centre_crop(images, pooled.shape[-1])], dim=1) if centre else pooled
+
+
+def torso(channels: int, size: int) -> nn.Sequential:
     if size >= 64:  # the Nature-DQN stack
         return nn.Sequential(nn.Conv2d(channels, 32, 8, 4), nn.ReLU(), nn.Conv2d(32, 64, 4, 2), nn.ReLU(),
                              nn.Conv2d(64, 64, 3, 1), nn.ReLU(), nn.Flatten())
@@ -81,14 +99,19 @@ def _torso(channels: int, size: int) -> nn.Sequential:
 
 class QNetwork(nn.Module):
     def __init__(self, channels: int = 8, size: int = 128, extras: bool = False, dueling: bool = True,
-                 noisy: bool = True, atoms: int = 1, pool: int = 2, hidden: int = 256, sigma0: float = 0.5):
+                 noisy: bool = True, atoms: int = 1, pool: int = 2, hidden: int = 256, sigma0: float = 0.5,
+                 centre: bool = False):
         super().__init__()
         if size % pool:
             raise ValueError(f"the window of {size} cells does not pool by {pool}")
+        if centre and pool == 1:
+            raise ValueError("a centre view needs a pooled view beside it (pool > 1)")
         self.size, self.pool, self.atoms, self.dueling, self.extras = size, pool, atoms, dueling, extras
-        self.torso = _torso(channels, size // pool)
+        self.centre = centre
+        inputs = channels * (2 if centre else 1)
+        self.torso = torso(inputs, size // pool)
         with torch.no_grad():
-            features = self.torso(torch.zeros(1, channels, size // pool, size // pool)).shape[1]
+            features = self.torso(torch.zeros(1, inputs, size // pool, size // pool)).shape[1]
         features += EXTRA_FEATURES if extras else 0
 
         def linear(i: int, o: int) -> nn.Module:
@@ -99,10 +122,10 @@ class QNetwork(nn.Module):
     def forward(self, images: torch.Tensor, last_actions: torch.Tensor | None = None,
                 collisions: torch.Tensor | None = None) -> torch.Tensor:
         """images (B, C, H, W) uint8 0/255 -> (B, 4) Q-values, or (B, 4, atoms) logits with C51. Images of the
-        window's size are pooled here; replay batches come already pooled (ReplayBuffer.sample)."""
+        window's size are pooled (and cropped) here; replay batches come already pooled (ReplayBuffer.sample)."""
         batch = images.shape[0]
-        if self.pool > 1 and images.shape[-1] == self.size:
-            images = max_pool(images, self.pool)
+        if images.shape[-1] == self.size and (self.pool > 1 or self.centre):
+            images = network_input(images, self.pool, self.centre)
         features = self.torso(images.float() * (1.0 / 255.0))
         if self.extras:
             one_hot = F.one_hot((last_actions + 1).long(), ACTIONS + 1)[:, 1:].float()  # -1 (none) -> all zero

@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 MEMINFO = Path("/proc/meminfo")
+ALL_MOVES = 0b1111
 
 # Per-slot arrays besides the packed frame: (name, dtype). One table for allocating them and for bytes_needed.
 _SLOT_FIELDS = (
@@ -59,7 +60,9 @@ _SLOT_FIELDS = (
     ("oldest", np.int64),        # serial of the oldest frame this frame's stack needs
     ("last_action", np.int32),   # the extras that came with the frame (part of the state)
     ("collision", np.bool_),
+    ("allowed", np.uint8),       # the moves the policy may choose in this state (4 bits, mav_explore_rl.shield)
     ("action", np.int32),        # the transition from this frame
+    ("demonstration", np.bool_),  # the action was a teacher's (DQfD's large-margin loss applies)
     ("reward", np.float32),
     ("n_return", np.float32),    # r_t + gamma r_t+1 + ... over `steps` steps
     ("successor", np.int64),     # serial of s_t+steps
@@ -174,11 +177,14 @@ class Batch:
     observations: np.ndarray        # (B, frames * C, H, W) uint8 0/255: s_t as the environment returned it
     last_actions: np.ndarray        # (B,) int64, extras of s_t
     collisions: np.ndarray          # (B,) bool
+    allowed: np.ndarray             # (B, 4) bool: the moves allowed in s_t
     actions: np.ndarray             # (B,) int64
     returns: np.ndarray             # (B,) float32: r_t + gamma r_t+1 + ... over k steps, k = n or to the episode's end
     next_observations: np.ndarray   # s_t+k
     next_last_actions: np.ndarray
     next_collisions: np.ndarray
+    next_allowed: np.ndarray
+    demonstrations: np.ndarray      # (B,) bool: the action was a teacher's
     dones: np.ndarray               # (B,) bool: the episode terminated within the k steps (a truncation does not)
     discounts: np.ndarray           # (B,) float32: gamma ** k, 0 where done
     weights: np.ndarray             # (B,) float32 importance weights, largest 1; all 1 without prioritisation
@@ -280,7 +286,7 @@ class ReplayBuffer:
             raise ValueError("frames are stored as bits: every value must be 0 or 255")
         return frame
 
-    def _write_frame(self, frame: np.ndarray, prev: int, last_action: int, collision: bool,
+    def _write_frame(self, frame: np.ndarray, prev: int, last_action: int, collision: bool, allowed: int,
                      zeroed: list[int]) -> int:
         """Store a frame whose episode's previous frame is `prev` (-1: it starts an episode); its serial.
 
@@ -303,6 +309,8 @@ class ReplayBuffer:
         fields["next"][slot] = -1
         fields["last_action"][slot] = last_action
         fields["collision"][slot] = collision
+        fields["allowed"][slot] = allowed
+        fields["demonstration"][slot] = False
         fields["steps"][slot] = 0
         if prev != serial and self._stored(prev):
             fields["next"][prev % self.slots] = serial
@@ -359,8 +367,10 @@ class ReplayBuffer:
         if not 0 <= actor < self.actors:
             raise IndexError(f"actor {actor} is not one of 0..{self.actors - 1}")
 
-    def start_episode(self, actor: int, frame: np.ndarray, last_action: int = -1, collision: bool = False) -> None:
-        """The first frame of `actor`'s new episode (with the extras of the reset's observation).
+    def start_episode(self, actor: int, frame: np.ndarray, last_action: int = -1, collision: bool = False,
+                      allowed: int = ALL_MOVES) -> None:
+        """The first frame of `actor`'s new episode (with the extras of the reset's observation; `allowed`: the
+        moves allowed in it as 4 bits, mav_explore_rl.shield.mask_bits).
 
         An episode of this actor still running is abandoned: it counts as truncated at its newest frame."""
         self._check_actor(actor)
@@ -372,12 +382,14 @@ class ReplayBuffer:
             if acted != current:
                 finalised = self._finalise(acted, current, ended=True, terminated=False)
         zeroed = []
-        self._current[actor] = self._write_frame(frame, -1, last_action, collision, zeroed)
+        self._current[actor] = self._write_frame(frame, -1, last_action, collision, allowed, zeroed)
         self._commit(zeroed, finalised)
 
     def add(self, actor: int, action: int, reward: float, next_frame: np.ndarray, terminated: bool,
-            truncated: bool, next_last_action: int, next_collision: bool) -> None:
-        """`actor` took `action` from its newest frame and got `reward` and `next_frame` (with its extras)."""
+            truncated: bool, next_last_action: int, next_collision: bool, next_allowed: int = ALL_MOVES,
+            demonstration: bool = False) -> None:
+        """`actor` took `action` from its newest frame and got `reward` and `next_frame` (with its extras);
+        `demonstration`: the action was a teacher's."""
         self._check_actor(actor)
         next_frame = self._check_frame(next_frame)
         acted = int(self._current[actor])
@@ -386,8 +398,9 @@ class ReplayBuffer:
         if self._stored(acted):   # else a long pause of this actor let the others overwrite its frame
             self._fields["action"][acted % self.slots] = action
             self._fields["reward"][acted % self.slots] = reward
+            self._fields["demonstration"][acted % self.slots] = demonstration
         zeroed = []
-        successor = self._write_frame(next_frame, acted, next_last_action, next_collision, zeroed)
+        successor = self._write_frame(next_frame, acted, next_last_action, next_collision, next_allowed, zeroed)
         ended = terminated or truncated
         finalised = self._finalise(acted, successor, ended, terminated)
         self._current[actor] = -1 if ended else successor
@@ -399,9 +412,10 @@ class ReplayBuffer:
         newest = self._written - 1
         return newest - (newest - slots) % self.slots
 
-    def _states(self, serials: np.ndarray, pool: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The stacked observations (oldest frame first), max-pooled by `pool`, and extras of the states whose
-        newest frames are `serials`, rebuilt by following the previous-frame links."""
+    def _states(self, serials: np.ndarray, pool: int = 1, centre: bool = False) -> tuple[np.ndarray, ...]:
+        """The stacked observations (oldest frame first), max-pooled by `pool` (with the full-resolution centre
+        view beside them when `centre`: networks.network_input), and extras (last action, collision, allowed
+        moves) of the states whose newest frames are `serials`, rebuilt by following the previous-frame links."""
         prev = self._fields["prev"]
         chain = np.empty((len(serials), self.frames), dtype=np.int64)
         chain[:, -1] = serials
@@ -415,9 +429,24 @@ class ReplayBuffer:
         else:
             frames, shape = self._pooled(packed, pool)
         observations = frames.reshape((len(serials), self.frames * shape[0]) + tuple(shape[1:]))
+        if centre:
+            observations = np.concatenate([observations, self._centre(packed, shape[-1])], axis=1)
         slots = serials % self.slots
+        allowed = (self._fields["allowed"][slots, None] >> np.arange(4, dtype=np.uint8)) & 1 == 1
         return (observations, self._fields["last_action"][slots].astype(np.int64),
-                self._fields["collision"][slots].copy())
+                self._fields["collision"][slots].copy(), allowed)
+
+    def _centre(self, packed: np.ndarray, cells: int) -> np.ndarray:
+        """The `cells` x `cells` centre of every frame at full resolution, unpacking only its bytes."""
+        channels, height, width = self.frame_shape
+        low = (width - cells) // 2
+        if low % 8 or cells % 8:
+            raise ValueError(f"a centre view of {cells} cells of a {width}-cell window is not whole bytes")
+        rows = packed.reshape(packed.shape[:-1] + (channels, height, width // 8))
+        window = rows[..., low:low + cells, low // 8:(low + cells) // 8]
+        frames = np.unpackbits(window, axis=-1)
+        np.negative(frames, out=frames)
+        return frames.reshape((len(packed), -1, cells, cells))
 
     def _pooled(self, packed: np.ndarray, pool: int) -> tuple[np.ndarray, tuple[int, int, int]]:
         """k x k max-pooling without unpacking first: OR of k packed rows, then one table lookup turns each byte
@@ -434,18 +463,21 @@ class ReplayBuffer:
         # np.take, not table[ored]: fancy indexing a 2-D table is ten times slower here
         return np.take(_pooling_table(pool), ored, axis=0), (channels, height // pool, width // pool)
 
-    def sample(self, batch_size: int, rng: np.random.Generator, beta: float = 1.0, pool: int = 1) -> Batch:
+    def sample(self, batch_size: int, rng: np.random.Generator, beta: float = 1.0, pool: int = 1,
+               centre: bool = False) -> Batch:
         """`batch_size` transitions, drawn with probability proportional to their priorities (uniformly
-        without prioritisation), stratified over the total; observations max-pooled by `pool` (the network's
-        input downsampling, done here on the packed frames where it is cheapest)."""
+        without prioritisation), stratified over the total; observations max-pooled by `pool` and with the
+        centre view (the network's input, networks.network_input, made here on the packed frames where it is
+        cheapest)."""
         sampleable = len(self)
         if sampleable == 0:
             raise ValueError("no transition can be sampled yet")
         slots = self._tree.sample(batch_size, rng)
         fields = self._fields
         serials = self._serials(slots)
-        observations, last_actions, collisions = self._states(serials, pool)
-        next_observations, next_last_actions, next_collisions = self._states(fields["successor"][slots], pool)
+        observations, last_actions, collisions, allowed = self._states(serials, pool, centre)
+        next_observations, next_last_actions, next_collisions, next_allowed = self._states(
+            fields["successor"][slots], pool, centre)
         dones = fields["terminated"][slots].copy()
         discounts = np.where(dones, 0.0, self.gamma ** fields["steps"][slots].astype(np.float64))
         if self.prioritized:
@@ -453,9 +485,10 @@ class ReplayBuffer:
             weights /= weights.max()
         else:
             weights = np.ones(batch_size)
-        return Batch(observations, last_actions, collisions, fields["action"][slots].astype(np.int64),
+        return Batch(observations, last_actions, collisions, allowed, fields["action"][slots].astype(np.int64),
                      fields["n_return"][slots].copy(), next_observations, next_last_actions, next_collisions,
-                     dones, discounts.astype(np.float32), weights.astype(np.float32), serials)
+                     next_allowed, fields["demonstration"][slots].copy(), dones, discounts.astype(np.float32),
+                     weights.astype(np.float32), serials)
 
     def priorities(self, indices: np.ndarray) -> np.ndarray:
         """The sampling priorities of the transitions `indices` (0: not sampleable)."""

@@ -1,10 +1,18 @@
 """In-process training: N local MavExplore-v0 environments (a Gymnasium vector environment), the packed replay
-memory and the learner; periodic greedy evaluation on seeded worlds never trained on; checkpoints written
-atomically; TensorBoard logs. `mav-explore train` is a thin command line over `train`.
+memory and the learner; periodic greedy evaluation on many seeded worlds never trained on (mav_explore_rl.
+evaluation: per world kind, with 95 % intervals), and a final one at the end of every run; checkpoints written
+atomically; TensorBoard logs. `mav-explore train` is a thin command line over `Trainer`.
 
 Training worlds are generated with seeds below 2**31 (the environment draws them); evaluation worlds use seeds
 from EVAL_SEED_BASE on, so they are never trained on. Evaluation runs the same episode rules and step budget as
 training (the regime the policy is trained for).
+
+Demonstrations (`demo_steps`, DQfD): before its own first step the learner watches the frontier teacher
+(mav_explore_rl.teacher) fly `demo_steps` steps in environments of the training kinds; those transitions enter
+the prioritized replay flagged as demonstrations (their large-margin loss, learner.py), the learner pre-trains
+on them for `demo_pretrain_updates` updates, and then trains on its own experience and the demonstrations
+together. The teacher's steps are environment steps: they count toward the run's step budget, so a run with
+demonstrations is compared with one without at equal environment steps.
 """
 from __future__ import annotations
 
@@ -13,7 +21,7 @@ import json
 import os
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
@@ -23,11 +31,12 @@ import torch
 import yaml
 from tqdm import tqdm
 
-from mav_explore_rl.env import EnvConfig, MavExploreEnv
+from mav_explore_rl import evaluation
+from mav_explore_rl.env import ENV_PRESETS, EnvConfig, MavExploreEnv
 from mav_explore_rl.learner import DQNLearner, LearnerConfig
 from mav_explore_rl.replay import ReplayBuffer
+from mav_explore_rl.shield import mask_bits
 
-EVAL_SEED_BASE = 2**40
 PRESETS = ("default", "thesis")
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 
@@ -55,24 +64,38 @@ def load_learner_config(path: Path, **overrides) -> LearnerConfig:
     return LearnerConfig(**{**parameters, **{k: v for k, v in overrides.items() if v is not None}})
 
 
-def default_eval_worlds(world: str) -> tuple[str, ...]:
-    kinds = ("primitives", "rooms") if world.split(":")[0] == "mixed" else (world.split(":")[0],)
-    return tuple(f"{kind}:seed={EVAL_SEED_BASE + k}" for kind in kinds for k in range(3))
-
-
 @dataclass(frozen=True)
 class RunConfig:
     steps: int = 500_000
     envs: int = 2
     world: str = "primitives"
-    eval_worlds: tuple[str, ...] = field(default_factory=tuple)  # empty: default_eval_worlds(world)
+    rules: str = "default"  # the environment's reward and endings: env.ENV_PRESETS
     eval_every: int = 25_000
+    eval_worlds: int = 20  # unseen worlds per kind in every evaluation (0: no evaluation)
+    eval_spawns: int = 2
     checkpoint_every: int = 25_000
     seed: int = 0
     device: str = "cpu"
     vector: str = "sync"  # environments stepped in this process, or "async": one worker process each
     save_replay: bool = False
     progress: bool = True
+    demo_steps: int = 0  # frontier-teacher steps in the replay before the learner's own (DQfD)
+    demo_pretrain_updates: int = 2_000
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "envs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("eval_every", "eval_worlds", "eval_spawns", "checkpoint_every", "demo_steps",
+                     "demo_pretrain_updates"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+        if self.rules not in ENV_PRESETS:
+            raise ValueError(f"unknown rules '{self.rules}' (one of {', '.join(ENV_PRESETS)})")
+
+    @property
+    def env_config(self) -> EnvConfig:
+        return ENV_PRESETS[self.rules]
 
 
 def _interrupt(signum, frame) -> None:
@@ -84,8 +107,16 @@ def newest_frames(observations: np.ndarray) -> np.ndarray:
     return observations[:, -2:]
 
 
-def _make_env(world: str) -> MavExploreEnv:
-    return MavExploreEnv(world=world, denoiser=None)
+def _make_env(world: str, config: EnvConfig) -> MavExploreEnv:
+    return MavExploreEnv(world=world, config=config, denoiser=None)
+
+
+def saved_run_config(saved: dict) -> RunConfig:
+    """The RunConfig a checkpoint holds; runs from before the environment's rules were a setting trained under
+    the thesis' rules, and their evaluation worlds (a list) are replaced by the current evaluation."""
+    known = {f.name for f in dataclasses.fields(RunConfig)}
+    kept = {k: v for k, v in saved.items() if k in known and not (k == "eval_worlds" and not isinstance(v, int))}
+    return RunConfig(**{"rules": "thesis", **kept})
 
 
 def write_atomically(path: Path, save) -> None:
@@ -99,38 +130,6 @@ def policy_checkpoint(learner: DQNLearner) -> dict:
     """What a policy server needs: the online network, its config and input shape (a few MB)."""
     return {"format": "mav_explore_dqn/1", "config": dataclasses.asdict(learner.config), "shape": learner.shape,
             "online": learner.online.state_dict(), "steps": learner.steps}
-
-
-def evaluate(act, worlds: tuple[str, ...], env_config: EnvConfig | None = None, seed: int = 0) -> list[dict]:
-    """One greedy episode per world with `act(observation, info) -> action`; coverage after every step."""
-    results = []
-    for k, world in enumerate(worlds):
-        env = MavExploreEnv(world=world, config=env_config, denoiser=None)
-        observation, info = env.reset(seed=seed + k)
-        coverage, done = [info["coverage"]], False
-        while not done:
-            observation, _, terminated, truncated, info = env.step(act(observation, info))
-            coverage.append(info["coverage"])
-            done = terminated or truncated
-        env.close()
-        results.append({"world": world, "coverage": coverage, "final_coverage": coverage[-1]})
-    return results
-
-
-def random_policy(seed: int = 0):
-    """Uniformly random moves that never repeat a move the mapper just refused."""
-    rng = np.random.default_rng(seed)
-
-    def act(observation, info) -> int:
-        refused = info["last_action"] if info["collision"] else -1
-        return int(rng.choice([a for a in range(4) if a != refused]))
-    return act
-
-
-def greedy_policy(learner: DQNLearner):
-    def act(observation, info) -> int:
-        return int(learner.act(observation[None], [info["last_action"]], [info["collision"]], greedy=True)[0])
-    return act
 
 
 class Trainer:
@@ -147,17 +146,17 @@ class Trainer:
             except (OSError, RuntimeError, EOFError) as exc:
                 raise ValueError(f"cannot resume from '{path}': {exc}") from exc
             learner_config = LearnerConfig(**state["learner"]["config"])
-            run = dataclasses.replace(RunConfig(**{**state["run"], "eval_worlds": tuple(state["run"]["eval_worlds"])}),
-                                      steps=run.steps, progress=run.progress, device=run.device,
-                                      vector=run.vector)
-        self.run_config = run if run.eval_worlds else dataclasses.replace(run, eval_worlds=default_eval_worlds(run.world))
+            run = dataclasses.replace(saved_run_config(state["run"]), steps=run.steps, progress=run.progress,
+                                      device=run.device, vector=run.vector)
+        self.run_config = run
         self.config = learner_config
         device = "cuda" if run.device == "auto" and torch.cuda.is_available() else \
             ("cpu" if run.device == "auto" else run.device)
         self.learner = DQNLearner(learner_config, device=device, seed=run.seed)
         self.replay = ReplayBuffer(learner_config.buffer_size, frames=4, n_step=learner_config.n_step,
                                    gamma=learner_config.gamma, prioritized=learner_config.prioritized,
-                                   alpha=learner_config.alpha, beta0=learner_config.beta0, actors=run.envs)
+                                   alpha=learner_config.alpha, beta0=learner_config.beta0,
+                                   actors=run.envs + 1)  # the last actor stream: the teacher's demonstrations
         self.episodes, self.evaluations = 0, []
         self.episode_returns, self.episode_coverage, self.losses = [], [], []
         if state is not None:
@@ -186,28 +185,72 @@ class Trainer:
                          lambda p: p.write_text(json.dumps(self.evaluations, indent=1)))
 
     def evaluate(self) -> dict:
-        results = evaluate(greedy_policy(self.learner), self.run_config.eval_worlds, seed=EVAL_SEED_BASE)
-        entry = {"step": self.learner.steps, "mean_final_coverage": float(np.mean([r["final_coverage"]
-                                                                                  for r in results])),
-                 "worlds": {r["world"]: r["final_coverage"] for r in results}}
+        """The greedy policy on the run's evaluation episodes (evaluation.eval_episodes), into evaluations.json
+        and eval_coverage.png."""
+        run = self.run_config
+        episodes = evaluation.eval_episodes(evaluation.kinds_of(run.world), run.eval_worlds, run.eval_spawns)
+        results = evaluation.run_episodes(evaluation.greedy_factory(self.learner), episodes, run.env_config)
+        summary = evaluation.summarise(results)
+        entry = {"step": self.learner.steps, "mean_final_coverage": summary["all"]["mean"], "summary": summary,
+                 "final_coverage": [round(r["final_coverage"], 4) for r in results]}
         self.evaluations.append(entry)
-        self.writer().add_scalar("eval/mean_final_coverage", entry["mean_final_coverage"], self.learner.steps)
+        for kind, block in summary.items():
+            self.writer().add_scalar(f"eval/final_coverage_{kind}", block["mean"], self.learner.steps)
         from mav_explore_cli import plots
-        plots.coverage_plot({r["world"]: np.array(r["coverage"]) for r in results}, self.out / "eval_coverage.png",
-                            title=f"Greedy evaluation at {self.learner.steps:,} steps")
+        plots.coverage_plot({f"{r['world']} spawn {r['spawn'] - evaluation.EVAL_SEED_BASE}": np.array(r["coverage"])
+                             for r in results[:8]}, self.out / "eval_coverage.png",
+                            title=f"Greedy evaluation at {self.learner.steps:,} steps (first 8 of {len(results)})")
         return entry
+
+    def demonstrate(self) -> None:
+        """The teacher's `demo_steps` steps into the replay (flagged), then `demo_pretrain_updates` updates on
+        them alone (see the module docstring)."""
+        from mav_explore_rl.teacher import FrontierTeacher
+        run, actor = self.run_config, self.run_config.envs
+        env = _make_env(run.world, run.env_config)
+        rng = np.random.default_rng(run.seed + 7_919)
+        bar = tqdm(total=run.demo_steps, unit="step", disable=not run.progress, dynamic_ncols=True,
+                   desc="demonstrations")
+        steps, done = 0, True
+        while steps < run.demo_steps:
+            if done:
+                observation, info = env.reset(seed=int(rng.integers(2**31 - 1)))
+                teacher = FrontierTeacher()
+                self.replay.start_episode(actor, observation[-2:], allowed=mask_bits(info["allowed"]))
+            action = teacher.act(env, info)
+            observation, reward, terminated, truncated, info = env.step(action)
+            done = terminated or truncated or steps + 1 == run.demo_steps
+            self.replay.add(actor, action, float(reward), observation[-2:], bool(terminated), done and not terminated,
+                            action, bool(info["collision"]), mask_bits(info["allowed"]), demonstration=True)
+            steps += 1
+            bar.update()
+        env.close()
+        bar.close()
+        self.learner.steps += steps
+        c = self.config
+        for k in tqdm(range(run.demo_pretrain_updates), disable=not run.progress, dynamic_ncols=True,
+                      desc="pre-training on demonstrations"):
+            batch = self.replay.sample(c.batch_size, self.learner.rng, beta=self.learner.beta(), pool=c.pool,
+                                       centre=c.centre)
+            result = self.learner.update(batch)
+            self.replay.update_priorities(batch.indices, result["td_errors"])
+            if k % c.target_update == 0:
+                self.learner.sync_target()
+        self.learner.sync_target()
 
     # ------------------------------------------------------------------------------------------- training
     def run(self) -> dict:
         run, learner = self.run_config, self.learner
         # In-process environments by default: with 2 cores the learner's two torch threads and the workers fight
         # for them (thesis preset, 2 environments: ~290 steps/s async against ~400 in process).
+        if run.demo_steps and learner.steps == 0:
+            self.demonstrate()
         vector_env = gym.vector.AsyncVectorEnv if run.vector == "async" else gym.vector.SyncVectorEnv
-        envs = vector_env([partial(_make_env, run.world) for _ in range(run.envs)],
+        envs = vector_env([partial(_make_env, run.world, run.env_config) for _ in range(run.envs)],
                           autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         observations, infos = envs.reset(seed=run.seed + learner.steps)
         for i, frame in enumerate(newest_frames(observations)):
-            self.replay.start_episode(i, frame)
+            self.replay.start_episode(i, frame, allowed=mask_bits(infos["allowed"][i]))
         returns = np.zeros(run.envs)
         bar = tqdm(total=run.steps, initial=min(learner.steps, run.steps), unit="step", disable=not run.progress,
                    dynamic_ncols=True, desc="training")
@@ -218,7 +261,8 @@ class Trainer:
         previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             while learner.steps < run.steps:
-                actions = learner.act(observations, infos["last_action"], infos["collision"])
+                actions = learner.act(observations, infos["last_action"], infos["collision"],
+                                      allowed=infos["allowed"])
                 observations, rewards, terminated, truncated, infos = envs.step(actions)
                 returns += rewards
                 before = learner.steps
@@ -226,16 +270,17 @@ class Trainer:
                 for i in range(run.envs):
                     done = bool(terminated[i] or truncated[i])
                     final = infos["final_obs"][i] if done else observations[i]
-                    collided = bool(infos["final_info"]["collision"][i] if done else infos["collision"][i])
+                    step_info = infos["final_info"] if done else infos
                     self.replay.add(i, int(actions[i]), float(rewards[i]), final[-2:], bool(terminated[i]),
-                                    bool(truncated[i]), int(actions[i]), collided)
+                                    bool(truncated[i]), int(actions[i]), bool(step_info["collision"][i]),
+                                    mask_bits(step_info["allowed"][i]))
                     if done:
-                        self.replay.start_episode(i, observations[i][-2:])
+                        self.replay.start_episode(i, observations[i][-2:], allowed=mask_bits(infos["allowed"][i]))
                         self._episode_done(float(returns[i]), float(infos["final_info"]["coverage"][i]))
                         returns[i] = 0.0
                 self._learn(before)
                 bar.update(min(learner.steps, run.steps) - bar.n)
-                if self._crossed(before, run.eval_every):
+                if run.eval_worlds and self._crossed(before, run.eval_every):
                     entry = self.evaluate()
                     bar.write(f"step {learner.steps:,}: greedy evaluation coverage "
                               f"{entry['mean_final_coverage']:.3f}")
@@ -253,8 +298,12 @@ class Trainer:
                 signal.signal(sig, handler)
             bar.close()
             envs.close()
-        self.checkpoint()
         elapsed = time.monotonic() - started
+        if run.eval_worlds and not interrupted and (not self.evaluations
+                                                    or self.evaluations[-1]["step"] != learner.steps):
+            entry = self.evaluate()  # every finished run ends with an evaluation of its final policy
+            print(f"step {learner.steps:,}: final greedy evaluation coverage {entry['mean_final_coverage']:.3f}")
+        self.checkpoint()
         summary = {"steps": learner.steps, "updates": learner.updates, "episodes": self.episodes,
                    "wall_s": round(elapsed, 1), "env_steps_per_s": round((learner.steps - start_steps) / elapsed, 1),
                    "interrupted": interrupted, "out": str(self.out)}

@@ -18,7 +18,7 @@ import mav_explore_rl  # noqa: F401  (registers MavExplore-v0)
 from mav_explore_mapper.client import MapperUnavailable
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 from mav_explore_mapper.config import MapperConfig
-from mav_explore_rl.env import EnvConfig, MavExploreEnv, step_reward
+from mav_explore_rl.env import ENV_PRESETS, EnvConfig, MavExploreEnv, step_reward
 from mav_explore_rl.preprocessing import FrameStack, colour_map, normalise_esdf, observation_frame, wall_level
 
 UP, DOWN, RIGHT, LEFT = range(4)
@@ -80,8 +80,8 @@ def test_frame_stacking_across_resets():
     assert (stack.reset(c) == 3).all(), "a reset must not keep frames of the last episode"
 
 
-def test_no_ending_is_a_shortcut():
-    config = EnvConfig()
+def test_no_ending_is_a_shortcut_under_the_thesis_rules():
+    config = ENV_PRESETS["thesis"]
     gamma = 0.99
     idle_out = [step_reward(config, 0, False, k) for k in range(1, config.max_idle_steps + 1)]
     crash_out = [step_reward(config, 0, True, k) for k in range(1, config.max_consecutive_collisions + 2)]
@@ -102,7 +102,7 @@ def run(env, actions):
 
 
 def test_rewards_and_collision_termination_on_scripted_moves(small_room):
-    env = MavExploreEnv(world=small_room)
+    env = MavExploreEnv(world=small_room, config=ENV_PRESETS["thesis"])
     env.reset(seed=1)
     rewards, infos, ends = run(env, [UP] * 40)
     collided = [i for i, info in enumerate(infos) if info["collision"]]
@@ -117,7 +117,7 @@ def test_rewards_and_collision_termination_on_scripted_moves(small_room):
 
 
 def test_idle_termination_and_truncation(small_room):
-    env = MavExploreEnv(world=small_room)
+    env = MavExploreEnv(world=small_room, config=ENV_PRESETS["thesis"])
     env.reset(seed=2)
     # Look around until the room is known, then pace: nothing new is discovered any more.
     rewards, infos, ends = run(env, [UP, DOWN, LEFT, RIGHT, RIGHT, LEFT, LEFT, RIGHT] * 3 + [LEFT, RIGHT] * 40)
@@ -130,6 +130,23 @@ def test_idle_termination_and_truncation(small_room):
     big.reset(seed=3)
     _, _, ends = run(big, [UP, RIGHT, DOWN, LEFT] * 10)
     assert len(ends) == 20 and ends[-1] == (False, True)
+
+
+def test_default_rules_truncate_at_the_limits_with_rewards_in_the_loss_scale(small_room):
+    """The default rules: a collision costs -1 and a step without discoveries a constant -0.01, and the idle and
+    collision limits end the episode as a truncation (bootstrapped), never as a termination."""
+    env = MavExploreEnv(world=small_room, shield=False)  # without the shield the robot may hit the wall
+    env.reset(seed=1)
+    rewards, infos, ends = run(env, [UP] * 40)
+    assert ends[-1] == (False, True) and sum(info["collision"] for info in infos[-6:]) == 6
+    for reward, info in zip(rewards, infos):
+        expected = -1.0 if info["collision"] else info["new_voxels"] / 100.0
+        assert reward == pytest.approx(expected - (0.01 if info["new_voxels"] == 0 else 0.0))
+    env = MavExploreEnv(world=small_room)
+    env.reset(seed=2)
+    rewards, infos, ends = run(env, [UP, DOWN, LEFT, RIGHT, RIGHT, LEFT, LEFT, RIGHT] * 3 + [LEFT, RIGHT] * 40)
+    assert ends[-1] == (False, True) and [info["idle_steps"] for info in infos[-30:]] == list(range(1, 31))
+    assert set(np.round(rewards[-30:], 6)) <= {-0.01, -1.01}
 
 
 def test_worlds_change_on_schedule_and_seeds_fix_everything():

@@ -1,0 +1,127 @@
+"""Evaluation that can tell: policies scored on the same many unseen episodes, split by world kind, with 95 %
+intervals.
+
+An episode is a world never trained on (generated with a seed from EVAL_SEED_BASE on; training worlds draw
+seeds below 2**31) and a spawn seed; each world is flown from `spawns` spawns. Every policy runs the training
+rules of its run (EnvConfig: the step budget and endings the policy was trained for), so a learning curve
+measures what training optimises; missions (`mav-explore evaluate`) measure the mission regime. One episode per
+world is noise (measured: per-episode SD 0.118 of final coverage; the same model scored 0.094-0.153 on six
+worlds with other spawns), hence many worlds, several spawns and an interval with every mean.
+
+The interval is a percentile bootstrap of the mean (10,000 resamples, seeded): world kinds have few episodes
+and skewed coverage, where a normal interval would be too narrow.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mav_explore_rl.env import EnvConfig, MavExploreEnv
+
+EVAL_SEED_BASE = 2**40
+EVAL_KINDS = ("primitives", "rooms")
+BOOTSTRAP_RESAMPLES = 10_000
+
+
+@dataclass(frozen=True)
+class Episode:
+    world: str
+    spawn: int
+
+    @property
+    def kind(self) -> str:
+        return self.world.split(":")[0]
+
+
+def eval_episodes(kinds=EVAL_KINDS, worlds: int = 20, spawns: int = 2) -> tuple[Episode, ...]:
+    """`worlds` unseen worlds of each kind, each from `spawns` spawns."""
+    return tuple(Episode(f"{kind}:seed={EVAL_SEED_BASE + w}", EVAL_SEED_BASE + s)
+                 for kind in kinds for w in range(worlds) for s in range(spawns))
+
+
+def kinds_of(world: str) -> tuple[str, ...]:
+    """The kinds a training world spec draws from: evaluation uses unseen worlds of the same kinds."""
+    kind = world.split(":")[0]
+    return EVAL_KINDS if kind == "mixed" else (kind,)
+
+
+def interval(values, confidence: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
+    """(mean, low, high): the mean and its percentile-bootstrap interval."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.size < 2:
+        mean = float(values.mean()) if values.size else float("nan")
+        return mean, mean, mean
+    rng = np.random.default_rng(seed)
+    means = values[rng.integers(values.size, size=(BOOTSTRAP_RESAMPLES, values.size))].mean(axis=1)
+    tail = (1.0 - confidence) / 2.0
+    low, high = np.quantile(means, [tail, 1.0 - tail])
+    return float(values.mean()), float(low), float(high)
+
+
+def run_episodes(policy_factory, episodes, env_config: EnvConfig | None = None, progress=None) -> list[dict]:
+    """Each episode flown by a fresh `policy_factory()` -> act(observation, info, env) -> action; per episode
+    its coverage after every step, final coverage, steps, collisions and how it ended."""
+    results = []
+    env = MavExploreEnv(world=episodes[0].world if episodes else "primitives", config=env_config, denoiser=None)
+    try:
+        for episode in episodes:
+            act = policy_factory()
+            observation, info = env.reset(seed=episode.spawn, options={"world": episode.world})
+            coverage, collisions, done, terminated = [info["coverage"]], 0, False, False
+            while not done:
+                observation, _, terminated, truncated, info = env.step(act(observation, info, env))
+                coverage.append(info["coverage"])
+                collisions += bool(info["collision"])
+                done = terminated or truncated
+            results.append({"world": episode.world, "spawn": episode.spawn, "kind": episode.kind,
+                            "coverage": coverage, "final_coverage": coverage[-1], "steps": len(coverage) - 1,
+                            "collisions": collisions, "ended": "terminated" if terminated else "truncated"})
+            if progress is not None:
+                progress()
+    finally:
+        env.close()
+    return results
+
+
+def summarise(results: list[dict]) -> dict:
+    """Per world kind and over all: episodes, mean final coverage with its 95 % interval, collisions per 100
+    steps."""
+    def block(rows) -> dict:
+        mean, low, high = interval([r["final_coverage"] for r in rows])
+        steps = sum(r["steps"] for r in rows)
+        return {"episodes": len(rows), "mean": round(mean, 4), "low": round(low, 4), "high": round(high, 4),
+                "collisions_per_100_steps": round(100.0 * sum(r["collisions"] for r in rows) / max(steps, 1), 2)}
+    kinds = sorted({r["kind"] for r in results})
+    return {"all": block(results), **{kind: block([r for r in results if r["kind"] == kind]) for kind in kinds}}
+
+
+def random_factory(seed: int = 0):
+    """Uniformly random moves among the allowed ones (never the move just refused), a new stream per episode."""
+    rng = np.random.default_rng(seed)
+
+    def factory():
+        def act(observation, info, env) -> int:
+            return int(rng.choice(np.nonzero(info["allowed"])[0]))
+        return act
+    return factory
+
+
+def greedy_factory(learner):
+    """The learner's greedy policy among the allowed moves."""
+    def factory():
+        def act(observation, info, env) -> int:
+            return int(learner.act(observation[None], [info["last_action"]], [info["collision"]], greedy=True,
+                                   allowed=info["allowed"][None])[0])
+        return act
+    return factory
+
+
+def frontier_factory():
+    """The frontier baseline on the environment's 0.5 m moves (mav_explore_rl.teacher)."""
+    from mav_explore_rl.teacher import FrontierTeacher
+
+    def factory():
+        teacher = FrontierTeacher()
+        return lambda observation, info, env: teacher.act(env, info)
+    return factory

@@ -1,0 +1,45 @@
+"""The safety shield: which of the four 0.5 m moves the known map does not already show blocked.
+
+A move is blocked when its path comes closer to a known obstacle than the robot's planning clearance: the
+mapper's own clearance test (raycast.path_clearance, bilinear, every 5 cm) on the known ESDF of the submap,
+whose distances are measured between cell centres. Known walls are about a voxel thicker than true ones, so the
+centre distance is close to the true distance to a wall's edge (the planners' allowance, lattice.py); unknown
+space does not block (the ESDF is positive there). The policy learns where to go, not what it can already
+see: a blocked move is masked at acting time, in training and in missions, and in the bootstrap target. Only
+the submap and the robot's pose are needed, so the shield works the same in-process and over ROS, and its cost
+does not depend on the map's size. When every move is blocked (a tight spot the robot was accepted into) none
+is masked: the mapper, which checks the true world, decides.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mav_explore_mapper.commands import ACTION_DIRECTIONS
+from mav_explore_mapper.raycast import path_clearance
+
+ALL_ALLOWED = np.ones(4, dtype=bool)
+SAMPLE_EVERY_M = 0.05
+
+
+def allowed_moves(esdf: np.ndarray, origin: tuple[float, float], resolution: float,
+                  position: tuple[float, float], needed_clearance: float, step: float = 0.5) -> np.ndarray:
+    """(4,) bool: the moves of `step` metres from `position` whose path keeps `needed_clearance` in the ESDF
+    `esdf` (rows = y, the corner of cell (0, 0) at `origin`)."""
+    x, y = position[0] - origin[0], position[1] - origin[1]
+    samples = int(math.ceil(step / SAMPLE_EVERY_M)) + 1
+    allowed = np.array([path_clearance(esdf, resolution, x, y, x + dx * step, y + dy * step, samples)
+                        >= needed_clearance for dx, dy in ACTION_DIRECTIONS])
+    return allowed if allowed.any() else ALL_ALLOWED.copy()
+
+
+def allowed_from_output(output, needed_clearance: float, step: float = 0.5) -> np.ndarray:
+    """allowed_moves on a mapper answer (StepOutput): its submap and the robot's pose."""
+    return allowed_moves(output.esdf, output.submap_origin, output.resolution, output.pose[:2], needed_clearance,
+                         step)
+
+
+def mask_bits(allowed: np.ndarray) -> int:
+    """(4,) bool -> an int of 4 bits (move a allowed: bit a set), as the replay memory stores it."""
+    return int(np.dot(np.asarray(allowed, dtype=np.int64), 1 << np.arange(4)))

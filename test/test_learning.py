@@ -1,0 +1,179 @@
+"""What the learner needs to learn to explore: exploration before learning starts, the shield, demonstrations in
+the replay, the two-view input, the evaluation's intervals, and the peers' learners writing the same
+evaluation."""
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import ros2_run_path
+from mav_explore_rl.env import MavExploreEnv
+from mav_explore_rl.evaluation import interval, random_factory, run_episodes, eval_episodes, summarise
+from mav_explore_rl.learner import DQNLearner, LearnerConfig, allowed_actions
+from mav_explore_rl.networks import network_input
+from mav_explore_rl.replay import ReplayBuffer
+from mav_explore_rl.shield import allowed_from_output, mask_bits
+from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path
+
+DEFAULT = load_learner_config(preset_path("default"))
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_before_learning_starts_the_acting_network_tries_all_four_moves():
+    """An untrained noisy network is one fixed random policy (two actions 76 % / 24 %, the others never): before
+    learning starts the learner moves uniformly among the allowed moves, and noisy layers draw new noise at every
+    training decision afterwards."""
+    learner = DQNLearner(DEFAULT, seed=3)
+    observation = np.zeros((1, 8, 128, 128), dtype=np.uint8)
+    observation[:, :, 40:90, 40:90] = 255
+    counts = np.bincount([int(learner.act(observation, [-1], [False])[0]) for _ in range(400)], minlength=4)
+    assert counts.min() >= 60, f"moves before learning starts: {counts}"
+    learner.steps = DEFAULT.learning_starts
+    later = {int(learner.act(observation, [-1], [False])[0]) for _ in range(200)}
+    assert len(later) >= 2, "noisy nets must draw new noise at every training decision"
+    greedy = {int(learner.act(observation, [-1], [False], greedy=True)[0]) for _ in range(20)}
+    assert len(greedy) == 1, "the greedy policy uses the mean weights"
+
+
+def test_the_learner_never_chooses_a_move_the_shield_masks():
+    learner = DQNLearner(DEFAULT, seed=0)
+    images = np.zeros((64, 8, 128, 128), dtype=np.uint8)
+    rng = np.random.default_rng(0)
+    allowed = rng.random((64, 4)) < 0.5
+    allowed[~allowed.any(axis=1), 0] = True
+    for steps in (0, DEFAULT.learning_starts):
+        learner.steps = steps
+        for greedy in (False, True):
+            actions = learner.act(images, np.full(64, -1), np.zeros(64, dtype=bool), greedy=greedy, allowed=allowed)
+            assert allowed[np.arange(64), actions].all()
+    # The refused move joins the mask; a state left with no move gets every move but the refused one back.
+    mask = allowed_actions([2, 1], [True, True], [[False, False, True, False], [True, True, True, True]])
+    assert mask.tolist() == [[True, True, False, True], [True, False, True, True]]
+
+
+def _blocked_by_known_obstacles(known: np.ndarray, origin, resolution: float, position, action: int) -> bool:
+    """Brute force: some point of the 0.5 m move lies within a voxel of the centre of a known OCCUPIED voxel,
+    so a robot of radius 0.3 m would overlap that voxel."""
+    rows, cols = np.nonzero(known == 2)
+    centres = (np.stack([cols, rows], axis=1) + 0.5) * resolution + np.asarray(origin)
+    direction = np.array([(0, 1), (0, -1), (1, 0), (-1, 0)][action], dtype=float)
+    points = np.asarray(position)[None] + np.linspace(0, 0.5, 11)[:, None] * direction
+    distances = np.sqrt(np.square(points[:, None, :] - centres[None]).sum(axis=2))
+    return bool((distances < resolution).any())
+
+
+def test_the_shield_never_allows_a_move_the_known_map_shows_blocked_and_cuts_collisions():
+    results = {}
+    for shield in (False, True):
+        env = MavExploreEnv(world="rooms:seed=5", denoiser=None, shield=shield, max_episode_steps=400,
+                            max_idle_steps=400)
+        _, info = env.reset(seed=5)
+        rng = np.random.default_rng(5)
+        collisions = 0
+        for _ in range(400):
+            action = int(rng.choice(np.nonzero(info["allowed"])[0]))
+            if shield:
+                known, origin = env.transport.mapper.known_map()
+                assert not _blocked_by_known_obstacles(known, origin, 0.2, info["pose"][:2], action)
+            _, _, terminated, truncated, info = env.step(action)
+            collisions += info["collision"]
+            if terminated or truncated:
+                _, info = env.reset()
+        results[shield] = collisions
+    assert results[False] >= 20 and results[True] * 5 <= results[False], results
+
+
+def test_the_shield_works_from_the_submap_alone():
+    """The same mask from the StepOutput's submap whatever the map around it: what a policy server has."""
+    env = MavExploreEnv(world="rooms:seed=2", denoiser=None)
+    _, info = env.reset(seed=2)
+    for action in [0, 0, 2, 2, 1, 3, 3, 0]:
+        _, _, _, _, info = env.step(action)
+        output = env._last_output
+        expected = allowed_from_output(output, 0.3)
+        if output.collision:
+            expected[action] = False
+        assert (info["allowed"] == expected).all() or not expected.any()
+
+
+def test_demonstrations_enter_the_replay_with_their_flag_and_their_margin_loss(tmp_path):
+    config = DEFAULT.replace(buffer_size=2_000, learning_starts=100, batch_size=16)
+    run = RunConfig(steps=160, envs=1, world="rooms", eval_worlds=0, demo_steps=120, demo_pretrain_updates=3,
+                    progress=False, checkpoint_every=0)
+    trainer = Trainer(config, run, tmp_path / "run")
+    trainer.run()
+    replay = trainer.replay
+    flags = replay._fields["demonstration"][:replay._written]
+    assert flags[:120].sum() >= 118 and not flags[121:].any()  # the teacher's steps first, then the learner's
+    assert trainer.learner.steps == 160
+    batch = replay.sample(64, np.random.default_rng(0), pool=4, centre=True)
+    assert batch.demonstrations.any() and batch.observations.shape == (64, 16, 32, 32)
+    # The large-margin loss: max_a [Q(s, a) + 0.8 (a != a_E)] - Q(s, a_E), only on demonstrations.
+    q = torch.tensor([[1.0, 2.0, 0.0, 0.0], [1.0, 2.0, 0.0, 0.0]])
+    batch.demonstrations = np.array([True, False])
+    batch.last_actions, batch.collisions = np.array([-1, -1]), np.array([False, False])
+    batch.allowed = np.ones((2, 4), dtype=bool)
+    losses = trainer.learner._margin_losses(q, torch.tensor([0, 0]), batch)
+    assert losses.tolist() == pytest.approx([1.8, 0.0])
+
+
+def test_the_replay_rebuilds_the_two_view_input_the_network_makes():
+    rng = np.random.default_rng(1)
+    replay = ReplayBuffer(50, frames=4, n_step=1)
+    frames = [(rng.random((2, 128, 128)) < 0.3).astype(np.uint8) * 255 for _ in range(6)]
+    replay.start_episode(0, frames[0], allowed=mask_bits([True, False, True, True]))
+    for k, frame in enumerate(frames[1:]):
+        replay.add(0, k % 4, 0.0, frame, False, False, k % 4, False, mask_bits([True, True, k % 2 == 0, True]))
+    batch = replay.sample(8, rng, pool=4, centre=True)
+    for i, serial in enumerate(batch.indices):
+        newest = int(serial)
+        stack = np.concatenate([frames[max(newest - 3 + j, 0)] for j in range(4)])
+        expected = network_input(torch.from_numpy(stack[None]), 4, True)[0].numpy()
+        assert (batch.observations[i] == expected).all()
+        assert batch.allowed[i].tolist() == ([True, False, True, True] if newest == 0 else
+                                             [True, True, (newest - 1) % 2 == 0, True])
+
+
+def test_the_interval_of_the_mean():
+    assert interval([0.3, 0.3, 0.3]) == (0.3, 0.3, 0.3)
+    values = np.random.default_rng(0).normal(0.5, 0.1, 400)
+    mean, low, high = interval(values)
+    half = 1.96 * values.std(ddof=1) / np.sqrt(values.size)
+    assert low < mean < high and (high - low) / 2 == pytest.approx(half, rel=0.1)
+
+
+def test_random_and_policies_are_scored_on_the_same_unseen_episodes_split_by_kind():
+    episodes = eval_episodes(worlds=2, spawns=2)
+    assert len(episodes) == 8 and len(set(episodes)) == 8
+    assert all(int(e.world.split("seed=")[1]) >= 2**40 for e in episodes)  # never a training world
+    results = run_episodes(random_factory(), episodes[:2], MavExploreEnv(world="rooms").config)
+    summary = summarise(results)
+    assert set(summary) == {"all", "primitives"} and summary["all"]["episodes"] == 2
+    assert summary["all"]["low"] <= summary["all"]["mean"] <= summary["all"]["high"]
+
+
+@pytest.mark.parametrize("algo", ["dqn", "sb3-dqn"])
+def test_train_algos_write_the_same_evaluation_schema(algo, tmp_path):
+    out = tmp_path / algo
+    run = subprocess.run([ros2_run_path("mav-explore"), "train", "--algo", algo, "--steps", "200", "--envs", "1",
+                          "--world", "rooms", "--eval-worlds", "1", "--eval-spawns", "1", "--out", str(out)],
+                         capture_output=True, text=True, timeout=900, env={**__import__("os").environ,
+                                                                           "OMP_NUM_THREADS": "1"})
+    assert run.returncode == 0, run.stdout + run.stderr
+    (entry,) = json.loads((out / "evaluations.json").read_text())
+    assert set(entry) == {"step", "mean_final_coverage", "summary", "final_coverage"}
+    assert entry["step"] == 200 and len(entry["final_coverage"]) == 1
+    assert set(entry["summary"]) == {"all", "rooms"}
+    assert set(entry["summary"]["rooms"]) == {"episodes", "mean", "low", "high", "collisions_per_100_steps"}
+    assert (out / ("model.zip" if algo.startswith("sb3") else "model.pt")).is_file()
