@@ -17,10 +17,10 @@ import shutil
 from pathlib import Path
 
 # What a run writes into its folder (training.Trainer; learning-curve's picture by default): --overwrite removes
-# these, and only in a folder that holds a checkpoint or a model.
+# these, and only in a folder that holds one of the RUN_MARKERS (pictures alone do not make a folder a run's).
 RUN_OUTPUTS = ("checkpoint.pt", "model.pt", "model.zip", "evaluations.json", "eval_coverage.png",
                "learning_curve.png", "tensorboard")
-RUN_MARKERS = ("checkpoint.pt", "model.pt", "model.zip")
+RUN_MARKERS = ("checkpoint.pt", "model.pt", "model.zip", "evaluations.json", "tensorboard")
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -133,8 +133,8 @@ def check_run_folder(out: Path, overwrite: bool) -> None:
     if not out.exists() or not any(out.iterdir()):
         return
     if not any((out / name).exists() for name in RUN_MARKERS):
-        raise ValueError(f"--out '{out}' holds files but no run ({' or '.join(RUN_MARKERS)}): it is left as it "
-                         "is; give --out a new or empty folder")
+        raise ValueError(f"--out '{out}' holds files but no run (none of {', '.join(RUN_MARKERS)}): it is left "
+                         "as it is; give --out a new or empty folder")
     if not overwrite:
         raise ValueError(f"'{out}' already holds a training run: continue it with --resume {out}, replace it with "
                          "--overwrite, or give --out a new folder")
