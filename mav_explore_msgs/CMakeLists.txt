@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/StepResult.msg"
   "msg/TransitionBatch.msg"
   "msg/PolicyWeights.msg"
+  "msg/TrainerProgress.msg"
   "srv/ResetEpisode.srv"
   "srv/GetAction.srv"
   "action/Explore.action"

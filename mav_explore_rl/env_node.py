@@ -9,7 +9,10 @@ the mapper through its own rclpy context, exactly as a training script would.
   the step waits for the answer without blocking the node (the answer resumes it). While no server answers with
   an action (none running yet, no weights yet) it moves at random and says so.
 - send_transitions:=true: its episodes go to trainer_node in TransitionBatch messages on `transitions`, each
-  carrying the policy version that chose its newest action.
+  carrying the policy version that chose its newest action. It starts once it hears from trainer_node (on
+  `trainer_progress`) and waits, saying for how long, while it is more than `max_batches_ahead` batches ahead of
+  what the trainer has taken: the trainer's pace sets the actors' (-1: it never waits, and batches the trainer
+  cannot take in time are lost).
 """
 from __future__ import annotations
 
@@ -18,7 +21,7 @@ import sys
 import time
 
 import numpy as np
-from mav_explore_msgs.msg import TransitionBatch
+from mav_explore_msgs.msg import TrainerProgress, TransitionBatch
 from mav_explore_msgs.srv import GetAction
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -26,9 +29,9 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from mav_explore_mapper.client import MapperUnavailable
-from mav_explore_rl.policy import TransitionBatcher
+from mav_explore_rl.policy import SendWindow, TransitionBatcher
 from mav_explore_rl.policy_server_node import GET_ACTION_SERVICE
-from mav_explore_rl.trainer_node import TRANSITIONS_QOS, TRANSITIONS_TOPIC
+from mav_explore_rl.trainer_node import PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_QOS, TRANSITIONS_TOPIC
 from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
 
 POLICIES = ("random", "server")
@@ -58,6 +61,8 @@ class EnvNode(Node):
                                    f"publish the episodes' transitions on '{TRANSITIONS_TOPIC}' for trainer_node")
         batch_size = declare(self, "transition_batch", 32, "transitions per batch (an episode's end sends at once)",
                              1, 10_000)
+        max_ahead = declare(self, "max_batches_ahead", 4, "batches sent that trainer_node has not taken, beyond "
+                            "which this actor waits for it (-1: never waits)", -1, 10_000)
         if self.policy not in POLICIES:
             raise StartupError(f"parameter 'policy' must be one of {POLICIES}, got '{self.policy}'")
         from mav_explore_rl.env import MavExploreEnv
@@ -79,8 +84,13 @@ class EnvNode(Node):
         size = self.env.transport.config.submap_size
         self.batcher = TransitionBatcher((2, size, size), batch_size) if send_transitions else None
         self._batches_sent = 0
+        self.window = SendWindow(self.actor_id, max_ahead) if send_transitions and max_ahead >= 0 else None
+        self._waiting_since: float | None = None  # for the trainer
+        self._waits, self._waited_s = 0, 0.0
         if send_transitions:
             self.transitions_pub = self.create_publisher(TransitionBatch, TRANSITIONS_TOPIC, TRANSITIONS_QOS)
+        if self.window is not None:
+            self.create_subscription(TrainerProgress, PROGRESS_TOPIC, self._on_progress, PROGRESS_QOS)
         self._timer = self.create_timer(0.0, self._step)
         if self.policy_client is not None:
             self.create_timer(RESEND_S, self._check_request)
@@ -90,6 +100,8 @@ class EnvNode(Node):
         self.observation_pub.publish(image_message(self.env.render(), header))
 
     def _step(self) -> None:
+        if self.window is not None and self.window.must_wait():
+            return self._wait_for_trainer()
         resetting = self._needs_reset
         try:
             self._advance()
@@ -184,6 +196,30 @@ class EnvNode(Node):
                                       "again", throttle_duration_sec=5.0)
             self._timer.reset()
 
+    def _wait_for_trainer(self) -> None:
+        """No step until trainer_progress says the trainer has caught up (_on_progress resumes)."""
+        self._timer.cancel()
+        if self._waiting_since is not None:
+            return
+        self._waiting_since = time.monotonic()
+        if self.window.trainer_id is None:
+            self.get_logger().info(f"waiting for trainer_node on '{PROGRESS_TOPIC}' before sending transitions",
+                                   throttle_duration_sec=5.0)
+        else:
+            self.get_logger().info(f"{self.window.ahead()} batches ahead of trainer_node (limit "
+                                   f"{self.window.max_ahead}): waiting for it", throttle_duration_sec=5.0)
+
+    def _on_progress(self, msg: TrainerProgress) -> None:
+        self.window.on_progress(int(msg.trainer_id), dict(zip(msg.actor_ids, msg.next_sequences)))
+        if self._waiting_since is None or self.window.must_wait():
+            return
+        waited = time.monotonic() - self._waiting_since
+        self._waiting_since = None
+        self._waits, self._waited_s = self._waits + 1, self._waited_s + waited
+        self.get_logger().info(f"waited {waited:.3f} s for trainer_node ({self._waits} waits, "
+                               f"{self._waited_s:.1f} s in all)", throttle_duration_sec=5.0)
+        self._timer.reset()
+
     def _send_transitions(self) -> None:
         records = self.batcher.take()
         msg = TransitionBatch(actor_id=self.actor_id, sequence=self._batches_sent,
@@ -198,6 +234,8 @@ class EnvNode(Node):
         msg.collisions = records.collisions.tolist()
         self.transitions_pub.publish(msg)
         self._batches_sent += 1
+        if self.window is not None:
+            self.window.on_sent()
 
     def destroy_node(self) -> None:
         self.env.close()

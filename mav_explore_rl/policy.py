@@ -7,6 +7,10 @@
 - Transitions travel in batches of records (TransitionBatch): `TransitionBatcher` collects an actor's episodes
   with bit-packed frames; `TransitionFeeder` writes received batches into a ReplayBuffer, one replay actor per
   sender, and skips to the sender's next episode when a batch was lost (its chain of frames is broken).
+- Actors are paced, not dropped: the trainer says how far it has taken each actor's stream
+  (`TransitionFeeder.next_sequences`), and an actor's `SendWindow` makes it wait while it is more than
+  `max_ahead` batches ahead of that (a sample-to-insert rate limiter, as Reverb's), so that the graph learns with
+  the updates per environment step of `train_freq`, as `mav-explore train` does.
 - `StreamTrainer` is training.Trainer's learning step fed by such batches instead of vector environments: the
   same ratio of updates to environment steps (train_freq), target syncs and checkpoint files.
 - `PolicyServer` answers greedy actions from the newest weights it accepted, on stacked observations or on raw
@@ -199,6 +203,11 @@ class TransitionFeeder:
         self._next_sequence: dict[int, int] = {}
         self._in_episode: dict[int, bool] = {}
         self.dropped = 0  # records skipped because their episode's start was lost
+        self.lost_batches = 0  # missing from the senders' sequences, since the first taken of each
+
+    def next_sequences(self) -> dict[int, int]:
+        """{actor id: the sequence of its batch expected next}: how far each sender's stream is taken."""
+        return dict(self._next_sequence)
 
     def feed(self, actor_id: int, sequence: int, records: Records) -> int:
         """Write one batch; the environment steps it added. PolicyError (nothing written) for a malformed batch
@@ -210,8 +219,10 @@ class TransitionFeeder:
                                   f"{self.replay.actors} actors ({sorted(self._slots)})")
             self._slots[actor_id] = len(self._slots)
         slot = self._slots[actor_id]
-        if self._next_sequence.get(actor_id, sequence) != sequence:
-            self._in_episode[actor_id] = False  # a batch was lost: this episode's chain is broken
+        expected = self._next_sequence.get(actor_id, sequence)
+        if expected != sequence:
+            self._in_episode[actor_id] = False  # a batch was lost (or the sender restarted): the chain is broken
+            self.lost_batches += max(sequence - expected, 0)
         self._next_sequence[actor_id] = sequence + 1
         frames = unpack_frames(records.frames, len(records), records.frame_shape)
         added = 0
@@ -245,6 +256,33 @@ class TransitionFeeder:
             raise PolicyError("transition actions must be -1 (an episode's start) or 0..3")
         if not np.all(records.endings <= TRUNCATED) or not np.all(np.isfinite(records.rewards)):
             raise PolicyError("transition endings must be 0..2 and rewards finite")
+
+
+class SendWindow:
+    """An actor's side of the trainer's rate limit: it waits while it has sent more than `max_ahead` batches that
+    the trainer it hears from has not taken, and before it hears from any. Batches sent before a trainer was first
+    heard from are not counted against that one: a restarted trainer takes the stream as it finds it."""
+
+    def __init__(self, actor_id: int, max_ahead: int):
+        self.actor_id, self.max_ahead = actor_id, max_ahead
+        self.sent = 0
+        self.trainer_id: int | None = None
+        self._taken = 0
+
+    def on_sent(self) -> None:
+        self.sent += 1
+
+    def on_progress(self, trainer_id: int, next_sequences: dict[int, int]) -> None:
+        if trainer_id != self.trainer_id:
+            self.trainer_id, self._taken = trainer_id, self.sent
+        self._taken = max(self._taken, next_sequences.get(self.actor_id, 0))
+
+    def ahead(self) -> int:
+        """Batches sent that the trainer has not taken yet."""
+        return self.sent - self._taken
+
+    def must_wait(self) -> bool:
+        return self.trainer_id is None or self.ahead() > self.max_ahead
 
 
 class StreamTrainer:

@@ -4,6 +4,11 @@ publishes its policy as PolicyWeights on `policy_weights` (reliable, transient l
 late gets the latest) at start and every `publish_every` updates. Checkpoints go to `output` as `mav-explore
 train` writes them (checkpoint.pt, model.pt).
 
+It paces its actors instead of losing their batches: after every batch it publishes TrainerProgress on
+`trainer_progress` (how far it has taken each actor's stream, its steps, updates, skipped transitions and lost
+batches), and an actor more than its `max_batches_ahead` ahead waits for it. Batches waiting to be taken queue
+in the subscription (TRANSITIONS_QOS depth): keep actors x (max_batches_ahead + 1) within it.
+
 Its learner settings are the LearnerConfig fields, under the same names as in config/trainer_default.yaml:
 `trainer_node --ros-args --params-file config/trainer_default.yaml`.
 """
@@ -12,10 +17,11 @@ from __future__ import annotations
 import array
 import dataclasses
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
-from mav_explore_msgs.msg import PolicyWeights, TransitionBatch
+from mav_explore_msgs.msg import PolicyWeights, TrainerProgress, TransitionBatch
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
@@ -24,9 +30,12 @@ from mav_explore_ros.runtime import StartupError, declare, spin_node
 
 TRANSITIONS_TOPIC = "transitions"
 WEIGHTS_TOPIC = "policy_weights"
+PROGRESS_TOPIC = "trainer_progress"
 # A trainer busy with updates may fall behind by 100 batches before a sender's batches are lost.
 TRANSITIONS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 WEIGHTS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# The latest only: an actor waiting for the trainer needs to know where it stands now (and gets it when it joins).
+PROGRESS_QOS = WEIGHTS_QOS
 
 LEARNER_DESCRIPTIONS = {
     "gamma": "discount factor", "learning_rate": "Adam learning rate", "batch_size": "transitions per update",
@@ -86,27 +95,41 @@ class TrainerNode(Node):
             raise StartupError(f"trainer settings refused: {exc}") from exc
         self.output = Path(output) if output else None
         self.weights_pub = self.create_publisher(PolicyWeights, WEIGHTS_TOPIC, WEIGHTS_QOS)
+        self.progress_pub = self.create_publisher(TrainerProgress, PROGRESS_TOPIC, PROGRESS_QOS)
+        self.trainer_id = time.time_ns()  # tells its actors that a restarted trainer is another one
         self.create_subscription(TransitionBatch, TRANSITIONS_TOPIC, self._on_batch, TRANSITIONS_QOS)
         self._publish_weights()  # the untrained network: actors can ask a policy server at once
+        self._publish_progress()  # actors send once they hear from a trainer
 
     def _on_batch(self, msg: TransitionBatch) -> None:
         from mav_explore_rl.policy import PolicyError
         trainer = self.trainer
         before = trainer.learner.steps
-        dropped = trainer.feeder.dropped
+        lost = trainer.feeder.lost_batches
         try:
             due = trainer.ingest(int(msg.actor_id), int(msg.sequence), batch_records(msg))
         except PolicyError as exc:
             self.get_logger().error(str(exc), throttle_duration_sec=5.0)
             return
-        if trainer.feeder.dropped != dropped:
-            self.get_logger().warning(f"{trainer.feeder.dropped} transitions skipped so far: batches were lost "
-                                      "(the trainer falls behind its actors)", throttle_duration_sec=5.0)
+        self._publish_progress()
+        if trainer.feeder.lost_batches != lost:
+            self.get_logger().warning(
+                f"{trainer.feeder.lost_batches} batches lost so far, {trainer.feeder.dropped} transitions skipped "
+                "(an actor with max_batches_ahead:=-1, or more actors than the subscription's depth holds)",
+                throttle_duration_sec=5.0)
         if due:
             self._publish_weights()
         every = self.checkpoint_every
         if self.output is not None and every and before // every != trainer.learner.steps // every:
             trainer.checkpoint(self.output)
+
+    def _publish_progress(self) -> None:
+        feeder, learner = self.trainer.feeder, self.trainer.learner
+        taken = feeder.next_sequences()
+        self.progress_pub.publish(TrainerProgress(
+            header=Header(stamp=self.get_clock().now().to_msg()), trainer_id=self.trainer_id,
+            actor_ids=list(taken), next_sequences=list(taken.values()), steps=learner.steps,
+            updates=learner.updates, skipped=feeder.dropped, lost_batches=feeder.lost_batches))
 
     def _publish_weights(self) -> None:
         trainer = self.trainer

@@ -1,10 +1,12 @@
 """The learner's graph as separate processes: env_node actors -> transitions -> trainer_node -> weights ->
-policy_server_node -> actions. Weights swapped under concurrent requests, malformed requests answered with an
-error, unusable checkpoints and weights refused, a mapper driven by the policy server alone, clean exits."""
+policy_server_node -> actions. Actors paced by the trainer's progress (nothing lost, the updates per transition of
+train_freq), weights swapped under concurrent requests, malformed requests answered with an error, unusable
+checkpoints and weights refused, a mapper driven by the policy server alone, clean exits."""
 from __future__ import annotations
 
 import array
 import os
+import re
 import signal
 import time
 from pathlib import Path
@@ -15,7 +17,9 @@ import torch
 from conftest import wait_until
 
 from mav_explore_rl.learner import LearnerConfig
-from mav_explore_rl.policy import StreamTrainer, load_policy, weights_bytes
+from mav_explore_rl.policy import (SendWindow, StreamTrainer, TransitionBatcher, TransitionFeeder, load_policy,
+                                   weights_bytes)
+from mav_explore_rl.replay import ReplayBuffer
 from mav_explore_rl.training import policy_checkpoint
 
 # 128 x 128 pooled by 8 is 16 x 16: the small torso, so that four processes train fast on 2 cores.
@@ -139,17 +143,92 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
 
 
-# --------------------------------------------------------------------------------------------------- the graph
-def test_four_processes_learn_over_ros_and_exit_cleanly(start_node, ros, owned, tmp_path):
-    """Transitions reach the trainer, its weights the policy server, whose rising versions come back in the
-    answers env_node gets (the versions its transition batches carry); all four exit with code 0 on SIGINT, the
-    trainer leaving a checkpoint as `mav-explore train` does."""
-    from mav_explore_msgs.msg import PolicyWeights, TransitionBatch
+def progress_message(trainer_id: int, taken: dict[int, int]):
+    from mav_explore_msgs.msg import TrainerProgress
+    return TrainerProgress(trainer_id=trainer_id, actor_ids=list(taken), next_sequences=list(taken.values()))
 
-    from mav_explore_rl.trainer_node import TRANSITIONS_QOS, WEIGHTS_QOS
-    batches, weights = [], []
+
+def steps_in(batch) -> int:
+    return int(np.count_nonzero(np.frombuffer(batch.actions, np.int8) != -1))
+
+
+# ----------------------------------------------------------------------------------- the rate limit, without ROS
+def test_a_send_window_waits_beyond_its_limit_and_takes_a_restarted_trainer_as_it_finds_it():
+    window = SendWindow(actor_id=3, max_ahead=2)
+    assert window.must_wait()  # no trainer heard yet
+    window.on_progress(trainer_id=1, next_sequences={})
+    for sent in range(1, 4):
+        assert not window.must_wait()
+        window.on_sent()
+        assert window.ahead() == sent
+    assert window.must_wait()  # 3 ahead, limit 2
+    window.on_progress(1, {3: 1, 7: 50})  # another actor's progress is not this one's
+    assert window.ahead() == 2 and not window.must_wait()
+    window.on_sent()
+    assert window.must_wait()
+    window.on_progress(2, {})  # a restarted trainer: what was sent before is not its to take
+    assert window.ahead() == 0 and not window.must_wait()
+    window.on_progress(2, {3: 4})
+    assert window.ahead() == 0
+
+
+def test_the_feeder_says_how_far_each_stream_is_taken_and_counts_lost_batches():
+    feeder = TransitionFeeder(ReplayBuffer(100, frame_shape=(2, 8, 8), frames=4, actors=2))
+    for actor, sequence in ((5, 0), (5, 1), (9, 10), (5, 4), (9, 11)):
+        batcher = TransitionBatcher((2, 8, 8), batch_size=1)
+        batcher.start_episode(np.zeros((2, 8, 8), np.uint8))
+        feeder.feed(actor, sequence, batcher.take())
+    assert feeder.next_sequences() == {5: 5, 9: 12}
+    assert feeder.lost_batches == 2  # actor 5's 2 and 3; actor 9 was first taken from at 10
+
+
+# --------------------------------------------------------------------------------------------------- the graph
+def test_an_actor_waits_for_the_trainer_and_never_runs_more_than_its_limit_ahead(start_node, ros, owned):
+    """env_node sends nothing before it hears from a trainer, then at most max_batches_ahead + 1 batches beyond
+    what the trainer says it has taken (here the test plays the trainer), says that it waits and for how long,
+    and takes a restarted trainer as it finds it."""
+    from mav_explore_msgs.msg import TrainerProgress, TransitionBatch
+
+    from mav_explore_rl.trainer_node import PROGRESS_QOS, TRANSITIONS_QOS
+    allowed = [-1]  # the highest sequence the progress published so far lets the actor send
+    batches = []
+
+    def on_batch(msg) -> None:
+        assert msg.sequence <= allowed[0], f"batch {msg.sequence} sent, the progress allowed up to {allowed[0]}"
+        batches.append(msg.sequence)
+    owned.append(ros.create_subscription(TransitionBatch, "transitions", on_batch, TRANSITIONS_QOS))
+    owned.append(ros.create_publisher(TrainerProgress, "trainer_progress", PROGRESS_QOS))
+    progress = owned[-1]
+    log = rosout_watcher(ros, owned, "env_node")
+    start_node("mapper_node", ["-p", "world:=rooms:seed=2"])
+    actor = start_node("env_node", ["-p", "send_transitions:=true", "-p", "transition_batch:=4", "-p",
+                                    "max_batches_ahead:=2", "-p", "world:=rooms:seed=2"])
+    wait_until(lambda: any("waiting for trainer_node" in text for text in log), TIMEOUT_S, "env_node waiting",
+               spin_node=ros, process=actor)
+    for trainer_id, taken, last in ((1, {}, 2), (1, {0: 3}, 5), (2, {}, 8)):
+        allowed[0] = last
+        progress.publish(progress_message(trainer_id, taken))
+        wait_until(lambda: len(batches) == last + 1, TIMEOUT_S, f"batches up to {last}", spin_node=ros,
+                   process=actor)
+        if last == 2:
+            wait_until(lambda: any("3 batches ahead of trainer_node (limit 2): waiting" in text for text in log),
+                       TIMEOUT_S, "env_node saying it waits", spin_node=ros, process=actor)
+    assert batches == list(range(9))
+    assert any(re.fullmatch(r"waited \d+\.\d+ s for trainer_node \(1 waits, .*", text) for text in log), log
+
+
+def test_four_processes_learn_over_ros_lose_nothing_and_exit_cleanly(start_node, ros, owned, tmp_path):
+    """Transitions reach the trainer, its weights the policy server, whose rising versions come back in the
+    answers env_node gets (the versions its transition batches carry). The actor is paced by the trainer: no batch
+    is lost and none skipped, every step sent is learned from, with train_freq's updates per step. All four exit
+    with code 0 on SIGINT, the trainer leaving a checkpoint as `mav-explore train` does."""
+    from mav_explore_msgs.msg import PolicyWeights, TrainerProgress, TransitionBatch
+
+    from mav_explore_rl.trainer_node import PROGRESS_QOS, TRANSITIONS_QOS, WEIGHTS_QOS
+    batches, weights, progress = [], [], []
     owned.append(ros.create_subscription(TransitionBatch, "transitions", batches.append, TRANSITIONS_QOS))
     owned.append(ros.create_subscription(PolicyWeights, "policy_weights", weights.append, WEIGHTS_QOS))
+    owned.append(ros.create_subscription(TrainerProgress, "trainer_progress", progress.append, PROGRESS_QOS))
     out = tmp_path / "trainer"
     processes = [start_node("mapper_node", ["-p", "world:=rooms:seed=2"]),
                  start_node("trainer_node", [*SMALL_ARGS, "-p", "publish_every:=5", "-p", f"output:={out}"]),
@@ -157,17 +236,27 @@ def test_four_processes_learn_over_ros_and_exit_cleanly(start_node, ros, owned, 
                  start_node("env_node", ["-p", "policy:=server", "-p", "send_transitions:=true", "-p",
                                          "transition_batch:=16", "-p", "world:=rooms:seed=2"])]
     served = lambda: [b.policy_version for b in batches]  # noqa: E731
-    wait_until(lambda: len(set(served()) - {0}) >= 3, TIMEOUT_S, "three policy versions in env_node's batches",
-               spin_node=ros, process=processes[3])
+    learned = 2 * SMALL.learning_starts + 400  # steps: 100 updates past the start of learning
+    wait_until(lambda: len(set(served()) - {0}) >= 3 and progress and progress[-1].steps >= learned, TIMEOUT_S,
+               f"three policy versions in env_node's batches and {learned} steps learned", spin_node=ros,
+               process=processes[3])
     assert served() == sorted(served()), "policy versions went back"
     assert weights and max(w.version for w in weights) >= max(served())
-    actor = {b.actor_id for b in batches}
-    assert actor == {0} and [b.sequence for b in batches] == list(range(batches[0].sequence,
-                                                                         batches[0].sequence + len(batches)))
     clients = ActionClients(ros)
     answer = clients.ask([observation_request(np.zeros(OBSERVATION_SIZE))], resend=True)[0]
     clients.close()
     assert answer.error == "" and answer.policy_version >= max(served())
+    actor = processes.pop()
+    assert actor.stop(signal.SIGINT, timeout=3.0) <= 3.0 and actor.proc.returncode == 0, actor.output()
+    assert {b.actor_id for b in batches} == {0} and [b.sequence for b in batches] == list(range(len(batches)))
+    wait_until(lambda: list(progress[-1].next_sequences) == [len(batches)], TIMEOUT_S, "every batch taken",
+               spin_node=ros, process=processes[1])
+    last = progress[-1]
+    assert (last.lost_batches, last.skipped) == (0, 0)
+    assert last.steps == sum(steps_in(b) for b in batches), "steps sent and steps learned differ"
+    first = next(p for p in progress if p.steps >= 2 * SMALL.learning_starts)
+    ratio = (last.updates - first.updates) / (last.steps - first.steps)
+    assert ratio == pytest.approx(1 / SMALL.train_freq, rel=0.05), "updates per transition"
     for process in reversed(processes):
         assert process.stop(signal.SIGINT, timeout=3.0) <= 3.0, f"{process.name}:\n{process.output()}"
         assert process.proc.returncode == 0, f"{process.name} exited {process.proc.returncode}:\n{process.output()}"
