@@ -12,3 +12,4 @@ env_node:
     epsilon: 0.0             # chance of a random move instead of the policy server's
     send_transitions: false  # true: publish the episodes on transitions for trainer_node
     transition_batch: 32     # transitions per batch (an episode's end sends at once)
+    max_batches_ahead: 4     # batches sent that trainer_node has not taken, beyond which it waits (-1: never)
