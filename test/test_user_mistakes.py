@@ -66,6 +66,14 @@ def test_train_refuses_a_folder_that_already_holds_a_run(tmp_path):
     assert snapshot(tmp_path / "runs" / "dqn") == before
 
 
+def test_overwrite_never_clears_a_folder_that_holds_no_run(tmp_path):
+    (tmp_path / "docs" / "img").mkdir(parents=True)
+    (tmp_path / "docs" / "img" / "learning_curve.png").write_text("the README's figure")
+    result = user_run("mav-explore", "train", *RUN_OPTIONS, "--out", "docs/img", "--overwrite", cwd=tmp_path)
+    refused(result, "'docs/img' holds files but no run", "it is left as it is")
+    assert (tmp_path / "docs" / "img" / "learning_curve.png").read_text() == "the README's figure"
+
+
 @pytest.fixture(scope="module")
 def overwritten(tmp_path_factory) -> Path:
     """A run of 40 steps trained with --overwrite into a folder of an old run and a file of the user's."""
