@@ -48,27 +48,40 @@ def _extent(shape: tuple[int, int], origin: tuple[float, float], resolution: flo
     return (origin[0], origin[0] + cols * resolution, origin[1], origin[1] + rows * resolution)
 
 
+# The trajectory pictures' colours: the known map, and what the robot has not seen yet (the true world shows
+# through there, a shade darker where it is a wall).
+FREE_COLOUR, OCCUPIED_COLOUR, UNKNOWN_GREY, UNSEEN_WALL_GREY = (1.0, 1.0, 1.0), (0.0, 0.0, 0.0), 0.6, 0.45
+PATH_COLOUR, START_COLOUR, END_COLOUR = "tab:red", "tab:green", "tab:blue"
+
+
 def trajectory_plot(truth: World | None, known: np.ndarray, origin: tuple[float, float], resolution: float,
                     trajectory: np.ndarray, path: Path, title: str = "Trajectory") -> Path:
-    """The known map (white free, black occupied, grey unknown) over the true world's walls (darker grey, at the
-    world's own resolution), and the path."""
+    """The known map over the true world (at the world's own resolution) and the path, with a legend of every
+    colour beside the map (where it hides nothing)."""
+    from matplotlib.patches import Patch
     rows, cols = known.shape
-    fig, ax = plt.subplots(figsize=(8, 8 * rows / max(cols, 1) + 0.6))
+    fig, ax = plt.subplots(figsize=(10, 8 * rows / max(cols, 1) + 0.6), layout="constrained")
     if truth is not None:
-        ax.imshow(np.where(truth.occupied, 0.45, 0.6), cmap="gray", vmin=0.0, vmax=1.0, origin="lower",
-                  extent=_extent(truth.shape, truth.origin, truth.resolution), interpolation="nearest")
+        ax.imshow(np.where(truth.occupied, UNSEEN_WALL_GREY, UNKNOWN_GREY), cmap="gray", vmin=0.0, vmax=1.0,
+                  origin="lower", extent=_extent(truth.shape, truth.origin, truth.resolution),
+                  interpolation="nearest")
     image = np.zeros(known.shape + (4,))  # RGBA: unknown cells let the world show through
-    image[..., :3] = 0.6
+    image[..., :3] = UNKNOWN_GREY
     image[..., 3] = 0.0 if truth is not None else 1.0
-    image[known == FREE] = (1.0, 1.0, 1.0, 1.0)
-    image[known == OCCUPIED] = (0.0, 0.0, 0.0, 1.0)
+    image[known == FREE] = (*FREE_COLOUR, 1.0)
+    image[known == OCCUPIED] = (*OCCUPIED_COLOUR, 1.0)
     ax.imshow(image, origin="lower", extent=_extent(known.shape, origin, resolution), interpolation="nearest")
-    ax.plot(trajectory[:, 0], trajectory[:, 1], color="tab:red", linewidth=1.0)
-    ax.plot(*trajectory[0, :2], "o", color="tab:green", label="start")
-    ax.plot(*trajectory[-1, :2], "s", color="tab:blue", label="end")
+    ax.plot(trajectory[:, 0], trajectory[:, 1], color=PATH_COLOUR, linewidth=1.0, label="path")
+    ax.plot(*trajectory[0, :2], "o", color=START_COLOUR, label="start")
+    ax.plot(*trajectory[-1, :2], "s", color=END_COLOUR, label="end")
+    cells = [Patch(facecolor=FREE_COLOUR, edgecolor="black", linewidth=0.5, label="free (known)"),
+             Patch(facecolor=OCCUPIED_COLOUR, label="occupied (known)")]
+    grey = str(UNKNOWN_GREY)
+    cells += [Patch(facecolor=grey, label="unknown: free in the world"),
+              Patch(facecolor=str(UNSEEN_WALL_GREY), label="unknown: wall in the world")] if truth is not None \
+        else [Patch(facecolor=grey, label="unknown")]
     ax.set(xlabel="x [m]", ylabel="y [m]", title=title)
-    ax.legend(loc="upper right")
-    fig.tight_layout()
+    fig.legend(handles=cells + ax.get_legend_handles_labels()[0], loc="outside right center")  # clear of the title
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

@@ -6,8 +6,11 @@ for ever: what was unobservable from one side may be observable once a new passa
 """
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
+from numba import njit
 
 from mav_explore_mapper.cells import FREE, UNKNOWN
 from mav_explore_planning.lattice import MoveLattice
@@ -25,33 +28,71 @@ def frontier_mask(known: np.ndarray) -> np.ndarray:
     an unknown region (4-connected) of at least MIN_UNKNOWN_BEHIND voxels. Smaller ones are the sensor's noise
     (an unknown voxel or two among free ones) and chasing them cost the baseline most of its steps on the
     primitives worlds; but the mouth of a passage seen at an angle, a little wider than the robot, is a
-    cluster of 3 or 4 voxels, and dropping it ended missions on the TurtleBot 4 maze with a room unseen."""
+    cluster of 3 or 4 voxels, and dropping it ended missions on the TurtleBot 4 maze with a room unseen.
+
+    The clusters are labelled within the frontier voxels' bounding box, MIN_UNKNOWN_BEHIND voxels wider on each
+    side: an unknown region reaching out of it holds at least that many voxels inside it, so the result is
+    the whole map's, at the cost of the explored part only."""
     unknown = known == UNKNOWN
-    count_unknown, unknown_labels, unknown_stats, _ = cv2.connectedComponentsWithStats(unknown.astype(np.uint8),
-                                                                                        connectivity=4)
-    unknown_area = unknown_stats[:, cv2.CC_STAT_AREA].copy()
-    unknown_area[0] = 0  # label 0: the known voxels
-    behind = np.zeros(known.shape, dtype=np.int64)  # the largest unknown region a voxel's 4-neighbours are in
-    area = unknown_area[unknown_labels]
+    near = np.zeros_like(unknown)
+    near[1:] |= unknown[:-1]
+    near[:-1] |= unknown[1:]
+    near[:, 1:] |= unknown[:, :-1]
+    near[:, :-1] |= unknown[:, 1:]
+    raw = (known == FREE) & near
+    mask = np.zeros(known.shape, dtype=bool)
+    rows, cols = _box(raw, MIN_UNKNOWN_BEHIND)
+    if rows is None:
+        return mask
+    unknown, raw = unknown[rows, cols], raw[rows, cols]
+    _, unknown_labels, unknown_stats, _ = cv2.connectedComponentsWithStats(unknown.astype(np.uint8), connectivity=4)
+    area = unknown_stats[:, cv2.CC_STAT_AREA].copy()
+    area[0] = 0  # label 0: the known voxels
+    area = area[unknown_labels]
+    behind = np.zeros(raw.shape, dtype=area.dtype)  # the largest unknown region a voxel's 4-neighbours are in
     np.maximum(behind[1:], area[:-1], out=behind[1:])
     np.maximum(behind[:-1], area[1:], out=behind[:-1])
     np.maximum(behind[:, 1:], area[:, :-1], out=behind[:, 1:])
     np.maximum(behind[:, :-1], area[:, 1:], out=behind[:, :-1])
-    frontier = ((known == FREE) & (behind > 0)).astype(np.uint8)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(frontier, connectivity=8)
-    opening = np.zeros(count, dtype=np.int64)
-    np.maximum.at(opening, labels[frontier == 1], behind[frontier == 1])
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(raw.astype(np.uint8), connectivity=8)
+    opening = np.zeros(count, dtype=behind.dtype)
+    np.maximum.at(opening, labels[raw], behind[raw])
     sizes = stats[:, cv2.CC_STAT_AREA]
     kept = (sizes >= MIN_FRONTIER_VOXELS) | ((sizes >= MIN_OPENING_VOXELS) & (opening >= MIN_UNKNOWN_BEHIND))
     kept[0] = False
-    return kept[labels]
+    mask[rows, cols] = kept[labels]
+    return mask
 
 
-def distance_to(mask: np.ndarray, resolution: float) -> np.ndarray:
-    """Metres from each voxel centre to the nearest voxel of `mask` (inf without any)."""
-    if not mask.any():
-        return np.full(mask.shape, np.inf)
-    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * resolution
+def _box(mask: np.ndarray, margin: int) -> tuple[slice | None, slice | None]:
+    """The bounding box of a mask's voxels, `margin` voxels wider on each side (None, None without any)."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return None, None
+    return (slice(max(rows[0] - margin, 0), rows[-1] + margin + 1),
+            slice(max(cols[0] - margin, 0), cols[-1] + margin + 1))
+
+
+@njit(cache=True)
+def _stamp(rows, cols, offsets, out):
+    for k in range(rows.size):
+        for d in range(offsets.shape[0]):
+            r, c = rows[k] + offsets[d, 0], cols[k] + offsets[d, 1]
+            if 0 <= r < out.shape[0] and 0 <= c < out.shape[1]:
+                out[r, c] = True
+
+
+def near_mask(mask: np.ndarray, resolution: float, radius_m: float = REACH_M) -> np.ndarray:
+    """The voxels whose centre lies within `radius_m` of the centre of a voxel of `mask`: stamped around the
+    mask's voxels (frontiers are few, a distance transform would cover the whole map)."""
+    reach = int(math.floor(radius_m / resolution + 1e-9))
+    dr, dc = np.mgrid[-reach:reach + 1, -reach:reach + 1]
+    inside = (dr * dr + dc * dc) * resolution ** 2 <= radius_m ** 2 + 1e-9
+    offsets = np.stack([dr[inside], dc[inside]], axis=1).astype(np.int64)
+    rows, cols = np.nonzero(mask)
+    out = np.zeros(mask.shape, dtype=np.bool_)
+    _stamp(rows.astype(np.int64), cols.astype(np.int64), offsets, out)
+    return out
 
 
 def sample_nodes(grid: np.ndarray, lattice: MoveLattice, origin, resolution: float, fill) -> np.ndarray:
@@ -79,7 +120,7 @@ class FrontierMemory:
         elif self._snapshot is not None:
             changed = known != self._snapshot
             if changed.any():
-                self.attempts[distance_to(changed, resolution) <= REACH_M] = 0
+                self.attempts[near_mask(changed, resolution)] = 0
         self._snapshot = known.copy()
 
     def blacklisted(self, known: np.ndarray, resolution: float) -> np.ndarray:
@@ -99,13 +140,6 @@ class FrontierMemory:
         self.attempts[rows[near], cols[near]] = np.minimum(self.attempts[rows[near], cols[near]] + 1, 255)
 
 
-def frontier_goals(known: np.ndarray, origin, resolution: float, lattice: MoveLattice,
-                   excluded: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(nodes within REACH_M of a frontier voxel that is not excluded, nodes within reach of any frontier) as
-    (rows, cols) boolean arrays: the goals of a frontier search, and those of the search that tells a mission
-    with blacklisted frontiers left from a complete one."""
-    frontier = frontier_mask(known)
-    allowed = frontier & ~excluded if excluded is not None else frontier
-    near_allowed = sample_nodes(distance_to(allowed, resolution), lattice, origin, resolution, np.inf) <= REACH_M
-    near_any = sample_nodes(distance_to(frontier, resolution), lattice, origin, resolution, np.inf) <= REACH_M
-    return near_allowed, near_any
+def nodes_near(near: np.ndarray, lattice: MoveLattice, origin, resolution: float) -> np.ndarray:
+    """The lattice nodes in the voxels of `near` (a near_mask): the goals of a frontier search."""
+    return sample_nodes(near, lattice, origin, resolution, False)

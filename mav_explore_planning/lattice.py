@@ -38,6 +38,15 @@ ESCAPE_M = 1.0
 # (0.05 m) and the half-voxel allowance of measuring to the obstacles' cell centres (0.05 m). Measured on five
 # suite worlds, 82 % of the baseline's collisions were moves within these 0.1 m (see README).
 COMFORT_M = 0.1
+# A plan searches the lattice within HALF_WINDOW_M of the robot first (exact for goals at most that many metres of
+# moves away: no shorter path leaves the window), then a coarse lattice of COARSE_SPACING_M over the whole map on
+# a conservative clearance field (coarse_clearance_field), and the whole lattice only when both fail.
+HALF_WINDOW_M = 10.0
+COARSE_SPACING_M = 1.0
+COARSE_BOUND = 0.71 + 2.12 + 0.2 + 0.36  # voxels (see coarse_clearance_field)
+# Clearance is computed only this far beyond what a move needs: no rule compares larger values, so the field
+# can be cut around the lattice's nodes, this far plus the needed clearance away.
+CLEARANCE_CAP_M = 1.0
 # Lattice steps of each action (rows = +y, columns = +x): the mapper's action directions (numba takes these
 # module arrays as constants).
 STEP_COLS = ACTION_DIRECTIONS[:, 0].astype(np.int64)
@@ -45,25 +54,54 @@ STEP_ROWS = ACTION_DIRECTIONS[:, 1].astype(np.int64)
 REVERSE = (1, 0, 3, 2)
 
 
-def clearance_field(known: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """(distance from each half-voxel cell centre to the nearest obstacle cell's centre in metres, whether the
-    cell may be flown through, the cell size). The grid's edge counts as an obstacle.
-
-    An occupied voxel without an occupied neighbour (of 8) is taken for a spurious return of the noisy sensor
-    (about 1 % of the rays, and a door seen only a few times keeps them) and flown through: walls and obstacles
-    are seen as more than one voxel. A real one shows as a collision, and that move is blacklisted."""
-    fine = resolution / 2.0
+def _obstacles(known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(voxels that are obstacles, voxels that may be flown through). An occupied voxel without an occupied
+    neighbour (of 8) is taken for a spurious return of the noisy sensor (about 1 % of the rays, and a door seen
+    only a few times keeps them) and flown through: walls and obstacles are seen as more than one voxel. A real
+    one shows as a collision, and that move is blacklisted."""
     occupied = (known == OCCUPIED).astype(np.uint8)
     neighbours = cv2.boxFilter(occupied, cv2.CV_16U, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
     obstacle = (occupied == 1) & (neighbours > 1)
-    passable = (known == FREE) | ((occupied == 1) & ~obstacle)
+    return obstacle, (known == FREE) | ((occupied == 1) & ~obstacle)
+
+
+def _distance(clear: np.ndarray) -> np.ndarray:
+    """Cells from each cell of `clear` to the nearest cell that is not, the grid's edge counting as one."""
+    rim = np.zeros((clear.shape[0] + 2, clear.shape[1] + 2), dtype=np.uint8)
+    rim[1:-1, 1:-1] = clear
+    return cv2.distanceTransform(rim, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1].astype(np.float64)
+
+
+def clearance_field(known: np.ndarray, resolution: float, cap: float = math.inf
+                    ) -> tuple[np.ndarray, np.ndarray, float]:
+    """(distance from each half-voxel cell centre to the nearest obstacle cell's centre in metres, at most `cap`,
+    whether the cell may be flown through, the cell size). The grid's edge counts as an obstacle."""
+    obstacle, passable = _obstacles(known)
 
     def split(mask: np.ndarray) -> np.ndarray:
         return np.repeat(np.repeat(mask, 2, axis=0), 2, axis=1)
-    clear = np.zeros((known.shape[0] * 2 + 2, known.shape[1] * 2 + 2), dtype=np.uint8)  # an obstacle rim
-    clear[1:-1, 1:-1] = split(~obstacle)
-    distance = cv2.distanceTransform(clear, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-    return distance.astype(np.float64) * fine, np.ascontiguousarray(split(passable)), fine
+    fine = resolution / 2.0
+    return np.minimum(_distance(split(~obstacle)) * fine, cap), np.ascontiguousarray(split(passable)), fine
+
+
+def coarse_clearance_field(known: np.ndarray, resolution: float, cap: float = math.inf
+                           ) -> tuple[np.ndarray, np.ndarray, float]:
+    """clearance_field on the voxels themselves, lowered by COARSE_BOUND voxels, so that a move safe in it is
+    safe by the rule of clearance_field, on four times fewer cells: with d a point's distance to the obstacle
+    voxels' squares, bilinear in the half-voxel field is at least d - 0.71 voxel (the obstacles' cell centres lie
+    inside their squares; a point is within 0.71 voxel of the cell centres it interpolates), bilinear in the
+    voxel field at most d + 2.12 voxels (0.71 from a voxel centre to its square, 1.41 to the point); the
+    distance transform's 5x5 mask (five times faster than the exact one) errs by less than 0.2 voxel here; and
+    a coarse move is sampled every half voxel, not every 5 cm (0.36 voxel between samples, bilinear being
+    at most 1.41 voxel per voxel steep). Every voxel a move crosses still holds a sample."""
+    obstacle, passable = _obstacles(known)
+    rim = np.zeros((known.shape[0] + 2, known.shape[1] + 2), dtype=np.uint8)
+    rim[1:-1, 1:-1] = ~obstacle
+    distance = cv2.distanceTransform(rim, cv2.DIST_L2, cv2.DIST_MASK_5)[1:-1, 1:-1]
+    distance -= COARSE_BOUND  # float32 in place: the field of a 400 m map has 4 million voxels
+    distance *= resolution
+    np.minimum(distance, cap, out=distance)
+    return distance, np.ascontiguousarray(passable), resolution
 
 
 @njit(cache=True)
@@ -96,10 +134,10 @@ def _move_allowed(clearance, free, cell, x, y, a, spacing, needed, samples, esca
 
 @njit(cache=True)
 def _search(clearance, free, cell, ax, ay, spacing, i0, j0, rows, cols, needed, samples, escape_nodes,
-            keep_clearance, blocked, goals, steps, entered_by):
+            keep_clearance, max_steps, blocked, goals, steps, entered_by):
     """Breadth-first from node (i0, j0), testing each move as it is reached, until the first goal node other
-    than the start (its flat index) or the end of the reachable lattice (-1). Fills `steps` (-1: not reached)
-    and `entered_by` (the action entering a node on a shortest path)."""
+    than the start (its flat index) or the end of the reachable lattice within max_steps (-1). Fills `steps`
+    (-1: not reached) and `entered_by` (the action entering a node on a shortest path)."""
     queue = np.empty(rows * cols, dtype=np.int64)
     steps[i0, j0] = 0
     queue[0] = i0 * cols + j0
@@ -110,6 +148,8 @@ def _search(clearance, free, cell, ax, ay, spacing, i0, j0, rows, cols, needed, 
         i, j = node // cols, node % cols
         if goals[i, j] and steps[i, j] > 0:
             return node
+        if steps[i, j] >= max_steps:
+            continue
         x, y = ax + (j - j0) * spacing, ay + (i - i0) * spacing
         escape = abs(i - i0) <= escape_nodes and abs(j - j0) <= escape_nodes
         for a in range(4):
@@ -137,22 +177,46 @@ class MoveLattice:
 
     def __init__(self, known: np.ndarray, origin: tuple[float, float], resolution: float,
                  position: tuple[float, float], needed_clearance: float, spacing: float = SPACING_M,
-                 blocked_moves: list[tuple[float, float, int]] = ()):
+                 blocked_moves: list[tuple[float, float, int]] = (), half_window_m: float | None = None,
+                 coarse: bool = False):
         """`position` (world frame) anchors the lattice; `blocked_moves` are (x, y, action) moves that collided,
-        kept out of the lattice."""
+        kept out of the lattice. `half_window_m`: only the nodes this close to the robot along x and y, and a
+        search then finds only goals within that many metres of moves. `coarse`: the conservative clearance
+        field of coarse_clearance_field."""
         self.origin = np.asarray(origin, dtype=np.float64)
         self.spacing = spacing
         self.needed = needed_clearance
         self.anchor = np.asarray(position, dtype=np.float64) - self.origin  # relative to the map's corner
-        self._clearance, self._free, self._cell = clearance_field(known, resolution)
-        rows_free, cols_free = np.nonzero(known == FREE)
+        free = known == FREE
+        rows_free, cols_free = np.flatnonzero(free.any(axis=1)), np.flatnonzero(free.any(axis=0))
         if rows_free.size == 0:
             raise ValueError("the known map has no free voxel to plan on")
-        low = np.array([cols_free.min(), rows_free.min()]) * resolution
-        high = (np.array([cols_free.max(), rows_free.max()]) + 1) * resolution
+        low = np.array([cols_free[0], rows_free[0]]) * resolution
+        high = (np.array([cols_free[-1], rows_free[-1]]) + 1) * resolution
         before = np.maximum(np.floor((self.anchor - low) / spacing).astype(int), 0)  # nodes left of / below
-        cols, rows = before + 1 + np.maximum(np.floor((high - self.anchor) / spacing).astype(int), 0)
+        after = np.maximum(np.floor((high - self.anchor) / spacing).astype(int), 0)
+        self.max_steps = np.iinfo(np.int32).max
+        if half_window_m is not None:
+            self.max_steps = int(round(half_window_m / spacing))
+            clipped_before, clipped_after = np.minimum(before, self.max_steps), np.minimum(after, self.max_steps)
+            if (clipped_before == before).all() and (clipped_after == after).all():
+                self.max_steps = np.iinfo(np.int32).max  # the window holds the whole lattice
+            before, after = clipped_before, clipped_after
+        # Whether a search that finds nothing proves that no goal is reachable.
+        self.complete = self.max_steps == np.iinfo(np.int32).max and not coarse
+        cols, rows = before + 1 + after
         self.start = (int(before[1]), int(before[0]))
+        # The voxels the nodes' clearance depends on (see CLEARANCE_CAP_M).
+        cap = needed_clearance + COMFORT_M + CLEARANCE_CAP_M
+        margin = cap + 2 * resolution
+        corner = np.maximum(np.floor((self.anchor - before * spacing - margin) / resolution).astype(int), 0)
+        far = np.minimum(np.ceil((self.anchor + after * spacing + margin) / resolution).astype(int),
+                         (known.shape[1], known.shape[0]))
+        self._corner = corner * resolution  # metres from the map's corner
+        field = coarse_clearance_field if coarse else clearance_field
+        every = resolution / 2 if coarse else SAMPLE_EVERY_M
+        self._samples = max(2, int(math.ceil(self.spacing / every)) + 1)
+        self._clearance, self._free, self._cell = field(known[corner[1]:far[1], corner[0]:far[0]], resolution, cap)
         self.steps = np.full((int(rows), int(cols)), -1, dtype=np.int32)
         self.entered_by = np.full((int(rows), int(cols)), -1, dtype=np.int8)
         self._blocked = np.zeros((4, int(rows), int(cols)), dtype=np.bool_)
@@ -186,20 +250,24 @@ class MoveLattice:
         # space that gains clearance (and, with the comfortable clearance, never comes closer to an obstacle):
         # the true world accepted the robot where it is, and a spurious return of the noisy sensor, or a wall
         # seen thicker than it is, would otherwise trap it. One that does collide is blacklisted (blocked_moves).
-        found = _search(self._clearance, self._free, self._cell, self.anchor[0], self.anchor[1], self.spacing,
+        ax, ay = self.anchor - self._corner
+        found = _search(self._clearance, self._free, self._cell, ax, ay, self.spacing,
                         self.start[0], self.start[1], rows, cols, needed,
-                        max(2, int(math.ceil(self.spacing / SAMPLE_EVERY_M)) + 1), int(round(ESCAPE_M / self.spacing)),
-                        keep_clearance, self._blocked, goals, self.steps, self.entered_by)
+                        self._samples, int(round(ESCAPE_M / self.spacing)),
+                        keep_clearance, self.max_steps, self._blocked, goals, self.steps, self.entered_by)
         return None if found < 0 else (int(found // cols), int(found % cols))
+
+    def point_goal(self, point) -> np.ndarray:
+        """The goals of a search for the node nearest to a world point (none when it lies outside)."""
+        node = self.node_at(point)
+        goals = np.zeros(self.shape, dtype=bool)
+        if 0 <= node[0] < self.shape[0] and 0 <= node[1] < self.shape[1]:
+            goals[node] = True
+        return goals
 
     def search_point(self, point) -> tuple[int, int] | None:
         """The node nearest to a world point, if reachable and not the robot's own."""
-        node = self.node_at(point)
-        goals = np.zeros(self.shape, dtype=bool)
-        if not (0 <= node[0] < self.shape[0] and 0 <= node[1] < self.shape[1]):
-            return None
-        goals[node] = True
-        return self.search(goals)
+        return self.search(self.point_goal(point))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -227,8 +295,8 @@ class MoveLattice:
         return 0 <= i < self.shape[0] and 0 <= j < self.shape[1] and self.steps[i, j] >= 0
 
     def moves_to(self, node: tuple[int, int], merge_m: float = 0.5) -> list[Move]:
-        """The moves of a shortest path from the robot to a node the last search reached, same-direction lattice steps merged
-        into moves of at most `merge_m`."""
+        """The moves of a shortest path from the robot to a node the last search reached: same-direction lattice
+        steps merged into moves of at most `merge_m`, a step longer than that split into equal moves."""
         if not self.reachable(node):
             raise ValueError(f"node {node} is not reachable")
         actions = []
@@ -238,6 +306,9 @@ class MoveLattice:
             actions.append(a)
             i, j = i - STEP_ROWS[a], j - STEP_COLS[a]
         actions.reverse()
+        if self.spacing > merge_m:
+            pieces = int(math.ceil(self.spacing / merge_m - 1e-9))
+            return [Move(a, self.spacing / pieces) for a in actions for _ in range(pieces)]
         per_move = max(1, int(round(merge_m / self.spacing)))
         moves: list[Move] = []
         k = 0

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mav_explore_planning.frontiers import REACH_M, FrontierMemory, distance_to, frontier_goals, frontier_mask
-from mav_explore_planning.lattice import SPACING_M, Move, MoveLattice
+from mav_explore_planning.frontiers import REACH_M, FrontierMemory, frontier_mask, near_mask, nodes_near
+from mav_explore_planning.lattice import COARSE_SPACING_M, HALF_WINDOW_M, SPACING_M, Move, MoveLattice
 
 NO_REACHABLE_FRONTIER = "no_reachable_frontier"
 ONLY_BLACKLISTED_FRONTIERS = "only_blacklisted_frontiers"
@@ -53,10 +53,32 @@ class FrontierPlanner:
         self.blocked_moves: list[list] = []
         self.released: set[tuple[float, float, int]] = set()  # blocked moves let back in once (see below)
 
-    def lattice(self, known: KnownMap, position) -> MoveLattice:
+    def _lattices(self, known: KnownMap, position, whole: bool = True):
+        """The lattices a search tries in turn (see lattice.HALF_WINDOW_M): the window around the robot, the
+        coarse lattice over the whole map, the whole lattice (unless `whole` is False); the last is complete
+        when `whole`."""
         self._forget_blocked_moves(known)
-        return MoveLattice(known.grid, known.origin, known.resolution, position, self.needed_clearance, self.spacing,
-                           blocked_moves=[(x, y, action) for x, y, action, _ in self.blocked_moves])
+        blocked = [(x, y, action) for x, y, action, _ in self.blocked_moves]
+
+        def lattice(**options) -> MoveLattice:
+            return MoveLattice(known.grid, known.origin, known.resolution, position, self.needed_clearance,
+                               blocked_moves=blocked, **{"spacing": self.spacing, **options})
+        window = lattice(half_window_m=HALF_WINDOW_M)
+        yield window
+        if window.complete:
+            return
+        if self.spacing < COARSE_SPACING_M:
+            yield lattice(spacing=COARSE_SPACING_M, coarse=True)
+        if whole:
+            yield lattice()
+
+    def _search(self, known: KnownMap, position, goals_of) -> tuple[MoveLattice, tuple[int, int] | None]:
+        """(the lattice, the goal node fewest moves away or None): `goals_of(lattice)` gives a lattice's goal
+        nodes."""
+        for lattice in self._lattices(known, position):
+            node = lattice.search(goals_of(lattice))
+            if node is not None or lattice.complete:
+                return lattice, node
 
     def _forget_blocked_moves(self, known: KnownMap) -> None:
         """A collided move stays out of the lattice until the known map within REACH_M of it changes after the
@@ -79,8 +101,7 @@ class FrontierPlanner:
         return slice(max(0, r - reach), r + reach + 1), slice(max(0, c - reach), c + reach + 1)
 
     def plan(self, known: KnownMap, position, history=None) -> tuple[Plan | None, str]:
-        lattice = self.lattice(known, position)
-        return self._nearest_frontier(known, lattice, position)
+        return self._nearest_frontier(known, position)
 
     def _release_blocked_moves(self) -> bool:
         """Let the blocked moves not released before back into the lattice (whether there were any). When they
@@ -94,22 +115,26 @@ class FrontierPlanner:
         self.blocked_moves = [move for move, new in zip(self.blocked_moves, fresh) if not new]
         return any(fresh)
 
-    def _nearest_frontier(self, known: KnownMap, lattice: MoveLattice, position) -> tuple[Plan | None, str]:
-        goals, any_frontier = frontier_goals(known.grid, known.origin, known.resolution, lattice,
-                                             self.memory.blacklisted(known.grid, known.resolution))
-        node = lattice.search(goals)
+    def _nearest_frontier(self, known: KnownMap, position) -> tuple[Plan | None, str]:
+        frontier = frontier_mask(known.grid)
+        near_allowed = near_mask(frontier & ~self.memory.blacklisted(known.grid, known.resolution),
+                                 known.resolution)
+
+        def goals(lattice: MoveLattice) -> np.ndarray:
+            return nodes_near(near_allowed, lattice, known.origin, known.resolution)
+        lattice, node = self._search(known, position, goals)
         if node is None and self._release_blocked_moves():
-            lattice = self.lattice(known, position)  # the same nodes, fewer blocked moves
-            node = lattice.search(goals)
+            lattice, node = self._search(known, position, goals)
         if node is None:
-            blacklisted_left = lattice.search(any_frontier & ~goals) is not None
-            return None, ONLY_BLACKLISTED_FRONTIERS if blacklisted_left else NO_REACHABLE_FRONTIER
+            near_any = near_mask(frontier, known.resolution)
+            _, blacklisted = self._search(known, position, lambda lattice: nodes_near(
+                near_any, lattice, known.origin, known.resolution) & ~goals(lattice))
+            return None, NO_REACHABLE_FRONTIER if blacklisted is None else ONLY_BLACKLISTED_FRONTIERS
         return Plan(lattice.moves_to(node), lattice.position(node), self.name, frontier=True), ""
 
     def plan_to(self, known: KnownMap, position, goal, kind: str) -> Plan | None:
         """A plan to the node nearest to `goal` (world x, y), or None when it is unreachable."""
-        lattice = self.lattice(known, position)
-        node = lattice.search_point(goal)
+        lattice, node = self._search(known, position, lambda lattice: lattice.point_goal(goal))
         if node is None:
             return None
         return Plan(lattice.moves_to(node), lattice.position(node), kind)
@@ -131,31 +156,36 @@ class BestPositionPlanner(FrontierPlanner):
 
     def plan(self, known: KnownMap, position, history=None) -> tuple[Plan | None, str]:
         """`history`: (x, y, new voxels) of every step so far."""
-        lattice = self.lattice(known, position)
         if history:
-            near_frontier = distance_to(frontier_mask(known.grid), known.resolution)
+            near_frontier = near_mask(frontier_mask(known.grid), known.resolution, FRONTIER_NEAR_M)
             records = np.asarray(history, dtype=np.float64)
             cols = np.floor((records[:, 0] - known.origin[0]) / known.resolution).astype(int)
             rows = np.floor((records[:, 1] - known.origin[1]) / known.resolution).astype(int)
             inside = (rows >= 0) & (rows < known.grid.shape[0]) & (cols >= 0) & (cols < known.grid.shape[1])
             promising = np.zeros(len(records), dtype=bool)
-            promising[inside] = near_frontier[rows[inside], cols[inside]] <= FRONTIER_NEAR_M
+            promising[inside] = near_frontier[rows[inside], cols[inside]]
             promising &= records[:, 2] > 0
             order = np.argsort(-records[:, 2], kind="stable")
-            searched = False
+            # What the window and the coarse lattice reach (the window alone where it holds the whole lattice):
+            # a past position only the whole lattice reaches is passed over, at a search of the whole map each.
+            lattices = list(self._lattices(known, position, whole=False))
+            reached = []
+            for lattice in lattices:
+                lattice.search(np.zeros(lattice.shape, dtype=bool))
+                reached.append(lattice.steps >= 0)
             for k in order[promising[order]]:  # most discoveries first
                 key = (round(records[k, 0], 2), round(records[k, 1], 2))
-                node = lattice.node_at(records[k, :2])
                 if key in self.used:
                     continue
-                if not searched:
-                    lattice.search(np.zeros(lattice.shape, dtype=bool))  # every reachable node
-                    searched = True
-                if not lattice.reachable(node) or lattice.steps[node] == 0:
-                    continue
-                self.used.add(key)
-                return Plan(lattice.moves_to(node), lattice.position(node), self.name), ""
-        return self._nearest_frontier(known, lattice, position)
+                for lattice, reach in zip(lattices, reached):
+                    i, j = lattice.node_at(records[k, :2])
+                    if not (0 <= i < reach.shape[0] and 0 <= j < reach.shape[1]) or not reach[i, j] or \
+                            (i, j) == lattice.start:
+                        continue
+                    node = lattice.search_point(records[k, :2])  # the comfortable way when there is one
+                    self.used.add(key)
+                    return Plan(lattice.moves_to(node), lattice.position(node), self.name), ""
+        return self._nearest_frontier(known, position)
 
 
 PLANNERS = {"frontier": FrontierPlanner, "best-position": BestPositionPlanner}

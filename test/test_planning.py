@@ -255,3 +255,63 @@ def test_a_move_flown_by_a_robots_controller_ends_at_its_goal_or_when_it_stops_s
     answers = [stopping.report(flown(output, 2.0, y)) for y in (3.1, 3.2, 3.2, 3.2, 3.2)]
     assert answers[:4] == [None] * 4  # three answers without progress end it
     assert answers[4] is not None and answers[4].collision and answers[4].pose[:2] == (2.0, 3.2)
+
+
+def explored_states():
+    """(known map, origin, robot position) after 40, 80 and 120 random moves on a rooms world, the maze and a
+    primitives world: frontiers at every distance within the window."""
+    from mav_explore_planning.evaluation import SHARED_MAPS
+    states = []
+    for spec in ("rooms:seed=3", f"map:{SHARED_MAPS / 'turtlebot4_maze' / 'maze.yaml'}", "primitives:seed=4"):
+        mapper, agent = SimulatedMapper(), RandomAgent(seed=2)
+        agent.observe(mapper.reset(seed=1, world=make_world(spec)), None)
+        for step in range(1, 121):
+            move = agent.act(None, None)
+            output = mapper.step(move.action, move.length)
+            agent.observe(output, move)
+            if step % 40 == 0:
+                grid, origin = mapper.known_map()
+                states.append((grid.copy(), origin, np.array(output.pose[:2])))
+    return states
+
+
+def whole_lattice_plan(known, origin, position):
+    """The nearest frontier on the whole lattice: the search before the window and the coarse lattice."""
+    from mav_explore_planning.frontiers import near_mask, nodes_near
+    lattice = MoveLattice(known, origin, RES, position, RADIUS)
+    node = lattice.search(nodes_near(near_mask(frontier_mask(known), RES), lattice, origin, RES))
+    return None if node is None else (lattice.moves_to(node), lattice.position(node), lattice.steps[node])
+
+
+def test_plans_within_the_window_are_the_whole_lattices():
+    compared = 0
+    for known, origin, position in explored_states():
+        reference = whole_lattice_plan(known, origin, position)
+        assert reference is not None
+        moves, goal, steps = reference
+        if steps * 0.1 > 10.0:  # lattice.HALF_WINDOW_M
+            continue
+        plan, _ = FrontierPlanner(RADIUS).plan(KnownMap(known, origin, RES), position)
+        assert plan.moves == moves and np.allclose(plan.goal, goal)
+        compared += 1
+    assert compared >= 6
+
+
+def test_a_far_frontier_is_reached_on_the_coarse_lattice_safely():
+    """An explored 60 m x 20 m primitives world with unknown only along its right edge, the robot at its left
+    (the planning bench's map): the plan flies 1 m coarse steps in 0.5 m moves, keeps the clearance of the
+    fine lattice's rule, and is not much longer than the whole lattice's."""
+    world = make_world("primitives:seed=3,width=60,height=20,max_objects=15")
+    known = np.where(world.occupied, OCCUPIED, FREE).astype(np.uint8)
+    known[:, -10:] = UNKNOWN
+    mapper = SimulatedMapper()
+    mapper.set_world(world)
+    r, c = min(mapper.truth.spawn_cells, key=lambda cell: cell[1])
+    start = np.array([(c + 0.5) * RES, (r + 0.5) * RES]) + world.origin
+    plan, _ = FrontierPlanner(RADIUS).plan(KnownMap(known, world.origin, RES), start)
+    moves, goal, steps = whole_lattice_plan(known, world.origin, start)
+    assert steps * 0.1 > 40.0 and {m.length for m in plan.moves} == {0.5}
+    points, end = swept_points(start, plan.moves)
+    assert np.allclose(end, plan.goal) and plan.goal[0] >= world.origin[0] + 60.0 - 2.0 - 1.0 - 1e-6
+    assert distance_to_occupied(known, points).min() >= RADIUS - RES / 4 - 1e-6
+    assert sum(m.length for m in plan.moves) <= 1.3 * steps * 0.1
