@@ -110,8 +110,9 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
     With `drain_s` as well, the node goes on taking what has already arrived (a recorder's last messages) until
     its `activity()` count has not changed for drain_s seconds, within DRAIN_LIMIT_S in all, then exits. A node
     that is still running EXIT_LIMIT_S after the first signal is ended with exit code 1 and every thread's stack on
-    stderr, so that no node hangs on a signal. A StartupError ends the process with exit code 2 and its message
-    on stderr; otherwise the exit code is the node's `exit_code` (default 0).
+    stderr, so that no node hangs on a signal. A StartupError (a parameter refused or not declared by the node, a
+    missing parameter file, arguments ROS cannot parse) ends the process with exit code 2 and its message on
+    stderr; otherwise the exit code is the node's `exit_code` (default 0).
     """
     own_signals = own_signals or drain_s > 0
     building = [True]
