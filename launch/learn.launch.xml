@@ -40,6 +40,7 @@
       <param name="epsilon" value="$(var epsilon)"/>
       <remap from="get_action" to="/get_action"/>
       <remap from="transitions" to="/transitions"/>
+      <remap from="trainer_progress" to="/trainer_progress"/>
     </node>
   </group>
   <group if="$(eval '$(var actors) &gt;= 2')">
@@ -57,6 +58,7 @@
       <param name="epsilon" value="$(var epsilon)"/>
       <remap from="get_action" to="/get_action"/>
       <remap from="transitions" to="/transitions"/>
+      <remap from="trainer_progress" to="/trainer_progress"/>
     </node>
   </group>
   <group if="$(eval '$(var actors) &gt;= 3')">
@@ -74,6 +76,7 @@
       <param name="epsilon" value="$(var epsilon)"/>
       <remap from="get_action" to="/get_action"/>
       <remap from="transitions" to="/transitions"/>
+      <remap from="trainer_progress" to="/trainer_progress"/>
     </node>
   </group>
   <group if="$(eval '$(var actors) &gt;= 4')">
@@ -91,6 +94,7 @@
       <param name="epsilon" value="$(var epsilon)"/>
       <remap from="get_action" to="/get_action"/>
       <remap from="transitions" to="/transitions"/>
+      <remap from="trainer_progress" to="/trainer_progress"/>
     </node>
   </group>
 </launch>

@@ -216,6 +216,8 @@ class _Reading:
         parameters, remappings = [], []
         for child in element:
             self.check(child, "node")
+            for nested in child:  # a nested parameter, say: refused by name
+                self.check(nested, child.tag)
             if child.tag == "remap":
                 remappings.append((self.expand(child, "from", variables), self.expand(child, "to", variables)))
             elif ("from" in child.attrib) == ("name" in child.attrib):
