@@ -9,11 +9,13 @@ import cv2
 import numpy as np
 
 from mav_explore_mapper import raycast
-from mav_explore_mapper.cells import UNKNOWN
+from mav_explore_mapper.cells import OCCUPIED, UNKNOWN
+from mav_explore_mapper.commands import ACTION_DIRECTIONS, move_length
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, make_world
 from mav_explore_planning.agents import make_agent
+from mav_explore_planning.lattice import SAMPLE_EVERY_M, Move, clearance_field
 from mav_explore_planning.mission import Mission, MissionConfig, SimulatedIO
 from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, KnownMap, make_planner, planning_clearance
 
@@ -51,6 +53,62 @@ def largest_unobserved_m2(mapper: SimulatedMapper) -> float:
     return largest * mapper.config.resolution ** 2
 
 
+# Why a move collided, by the first of the planners' clearance rules that let it through (see lattice.py), as the
+# known map before the move showed it.
+COLLISION_RULES = ("escape_near_the_robot",       # less than the robot's radius: only the escape rule allows that
+                   "radius_without_margin",       # the radius, but not the mapper's collision margin
+                   "half_voxel_allowance",        # radius and margin to the obstacles' cell centres, not their edges
+                   "isolated_voxel_flown_through",  # an occupied voxel without occupied neighbours counted as free
+                   "unknown_voxel",               # an unknown voxel (never an obstacle for the planners)
+                   "not_on_the_known_map")        # every rule kept: the known map was wrong where it flew
+
+
+def collision_rule(known: np.ndarray, resolution: float, start, move, config: MapperConfig) -> str:
+    """The COLLISION_RULES entry of a move that collided. `known`: the known map around the move, `start` the
+    robot's position in its frame (metres from its corner)."""
+    a = np.asarray(start, dtype=np.float64)
+    b = a + ACTION_DIRECTIONS[move.action] * move.length
+    samples = max(2, int(np.ceil(move.length / SAMPLE_EVERY_M)) + 1)
+
+    def clearance(obstacle=None) -> float:
+        field, _, cell = clearance_field(known, resolution, obstacle=obstacle)
+        return raycast.path_clearance(field, cell, a[0], a[1], b[0], b[1], samples)
+    radius, margin = planning_clearance(config), config.collision_margin
+    planned = clearance()
+    for rule, needed in zip(COLLISION_RULES, (radius, radius + margin, radius + margin + resolution / 4)):
+        if planned < needed:
+            return rule
+    comfortable = radius + margin + resolution / 4
+    if clearance(known == OCCUPIED) < comfortable:
+        return COLLISION_RULES[3]
+    if clearance((known == OCCUPIED) | (known == UNKNOWN)) < comfortable:
+        return COLLISION_RULES[4]
+    return COLLISION_RULES[5]
+
+
+class AuditedIO(SimulatedIO):
+    """The simulated mapper as a mission's mapper, with the rule that let each collided move through counted
+    (collision_rule, on the known map within AUDIT_M of the robot before the move)."""
+    AUDIT_M = 4.0
+
+    def __init__(self, mapper: SimulatedMapper):
+        super().__init__(mapper)
+        self.collisions_by_rule = dict.fromkeys(COLLISION_RULES, 0)
+
+    def step(self, action: int, magnitude: float):
+        res = self.mapper.config.resolution
+        known, origin = self.mapper.known_map()
+        here = np.asarray(self.mapper.pose[:2]) - origin
+        reach = int(np.ceil(self.AUDIT_M / res))
+        corner = np.maximum((here / res).astype(int) - reach, 0)
+        window = known[corner[1]:corner[1] + 2 * reach, corner[0]:corner[0] + 2 * reach].copy()
+        output = super().step(action, magnitude)
+        if output.collision:
+            move = Move(int(action), move_length(self.mapper.config, action, magnitude))
+            self.collisions_by_rule[collision_rule(window, res, here - corner * res, move, self.mapper.config)] += 1
+        return output
+
+
 def run_episode(world: World, agent_name: str, planner_name: str, seed: int, mission: MissionConfig,
                 policy=None, mapper_config: MapperConfig | None = None) -> tuple[dict, list, KnownMap]:
     """(the episode's entry of the evaluation JSON, the robot's path, the known map at the end) of one mission
@@ -60,11 +118,12 @@ def run_episode(world: World, agent_name: str, planner_name: str, seed: int, mis
     mapper = SimulatedMapper(config)
     first = mapper.reset(seed=seed, world=world)
     agent = make_agent(agent_name, needed, policy, seed)
-    run = Mission(SimulatedIO(mapper), agent, make_planner(planner_name, needed), mission, first, needed)
+    run = Mission(AuditedIO(mapper), agent, make_planner(planner_name, needed), mission, first, needed)
     result = run.run()
     entry = {"world": world.spec, "seed": seed, "coverage": [round(float(c), 5) for c in result.coverage],
              "final_coverage": round(float(result.coverage[-1]), 5), "steps_to_90": steps_to(result.coverage, 0.9),
              "distance_m": round(result.distance_m, 2), "collisions": result.collisions,
+             "collisions_by_rule": run.io.collisions_by_rule,
              "planner_calls": result.planner_calls,
              "decision_ms_p50": round(float(np.median(result.decision_ms)), 3) if result.decision_ms else None,
              # the frontier agent plans now and then and follows its plan in between: its mean tells its cost
@@ -84,5 +143,7 @@ def summary(episodes: list[dict]) -> dict:
             "median_steps_to_90": float(np.median(steps_to_90)) if steps_to_90 else None,
             "reached_90": f"{len(steps_to_90)}/{len(episodes)}",
             "collisions_per_100_steps": round(100.0 * sum(e["collisions"] for e in episodes) / max(steps, 1), 3),
+            "collisions_by_rule": {rule: sum(e["collisions_by_rule"][rule] for e in episodes)
+                                   for rule in COLLISION_RULES},
             "premature_ends": sum(e["premature_end"] for e in episodes),
             "decision_ms_p50": round(float(np.median(decisions)), 3) if decisions else None}

@@ -72,11 +72,13 @@ def _distance(clear: np.ndarray) -> np.ndarray:
     return cv2.distanceTransform(rim, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1].astype(np.float64)
 
 
-def clearance_field(known: np.ndarray, resolution: float, cap: float = math.inf
+def clearance_field(known: np.ndarray, resolution: float, cap: float = math.inf, obstacle: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray, float]:
     """(distance from each half-voxel cell centre to the nearest obstacle cell's centre in metres, at most `cap`,
-    whether the cell may be flown through, the cell size). The grid's edge counts as an obstacle."""
-    obstacle, passable = _obstacles(known)
+    whether the cell may be flown through, the cell size). The grid's edge counts as an obstacle. `obstacle`:
+    other voxels than the planners' to count as obstacles (what-ifs of the evaluation's collision audit)."""
+    planners_obstacle, passable = _obstacles(known)
+    obstacle = planners_obstacle if obstacle is None else obstacle
 
     def split(mask: np.ndarray) -> np.ndarray:
         return np.repeat(np.repeat(mask, 2, axis=0), 2, axis=1)

@@ -5,21 +5,26 @@ from __future__ import annotations
 import json
 import subprocess
 
+import numpy as np
+
 import pytest
 import torch
 
 from mav_explore_cli.processes import ros2_run_path
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import make_world
-from mav_explore_planning.evaluation import PREMATURE_M2, SHARED_MAPS, largest_unobserved_m2
+from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
+from mav_explore_mapper.config import MapperConfig
+from mav_explore_planning.evaluation import PREMATURE_M2, SHARED_MAPS, collision_rule, largest_unobserved_m2
+from mav_explore_planning.lattice import Move
 from mav_explore_rl.learner import DQNLearner, LearnerConfig
 from mav_explore_rl.training import policy_checkpoint
 
 MAZE = SHARED_MAPS / "turtlebot4_maze" / "maze.yaml"
 EPISODE_KEYS = {"world", "seed", "coverage", "final_coverage", "steps_to_90", "distance_m", "collisions",
-                "planner_calls", "decision_ms_p50", "largest_unobserved_m2", "premature_end"}
+                "planner_calls", "decision_ms_p50", "largest_unobserved_m2", "premature_end", "collisions_by_rule"}
 SUMMARY_KEYS = {"mean_final_coverage", "median_steps_to_90", "collisions_per_100_steps", "premature_ends",
-                "decision_ms_p50"}
+                "collisions_by_rule", "decision_ms_p50"}
 
 
 def evaluate(*args) -> subprocess.CompletedProcess:
@@ -38,6 +43,7 @@ def check_result(result: dict, agent: str, episodes: int, max_steps: int) -> Non
         assert episode["final_coverage"] == coverage[-1]
         reached = [k for k, c in enumerate(coverage) if c >= 0.9]
         assert episode["steps_to_90"] == (reached[0] if reached else None)
+        assert sum(episode["collisions_by_rule"].values()) == episode["collisions"]
         assert episode["premature_end"] == (episode["end_reason"] == "no_reachable_frontier"
                                             and episode["largest_unobserved_m2"] >= PREMATURE_M2)
     assert SUMMARY_KEYS <= set(result["summary"])
@@ -85,6 +91,20 @@ def test_an_end_as_complete_with_observable_space_left_is_premature(tmp_path, mo
     entry, _, _ = evaluation.run_episode(make_world("rooms:seed=3"), "frontier", "none", 0, MissionConfig())
     assert entry["end_reason"] == "no_reachable_frontier" and entry["premature_end"]
     assert evaluation.summary([entry])["premature_ends"] == 1
+
+
+@pytest.mark.parametrize("x, rule", [(2.6, "escape_near_the_robot"), (2.52, "radius_without_margin"),
+                                     (2.48, "half_voxel_allowance"), (2.2, "isolated_voxel_flown_through"),
+                                     (1.2, "unknown_voxel"), (0.42, "not_on_the_known_map")])
+def test_a_collision_is_put_down_to_the_clearance_rule_that_let_its_move_through(x, rule):
+    """A wall from x = 2.8 m (its half-voxel cells' centres from x = 2.85 m), a lone occupied voxel at
+    x = 1.8-2.0 m and an unknown one at x = 0.8-1.0 m (both y = 2.0-2.2 m); a 1 m move up from y = 1.5 m at `x`:
+    the rule is the first that the move's smallest clearance passes."""
+    known = np.full((30, 30), FREE, dtype=np.uint8)
+    known[:, 14:16] = OCCUPIED
+    known[10, 9] = OCCUPIED
+    known[10, 4] = UNKNOWN
+    assert collision_rule(known, 0.2, (x, 1.5), Move(0, 1.0), MapperConfig()) == rule
 
 
 def write_model(path) -> None:
