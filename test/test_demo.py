@@ -1,5 +1,5 @@
-"""`make demo`'s command, shortened: recorder, mapper, policy server and explorer as processes, a mission over ROS
-that ends by itself, pictures, a bag."""
+"""`make demo`'s command, shortened: the record and mission launch files (recorder, mapper, policy server,
+explorer as processes), a mission over ROS sent as an explore goal, pictures, a bag."""
 from __future__ import annotations
 
 import json
@@ -18,7 +18,9 @@ def test_the_demo_explores_a_real_map_over_ros_and_records_it(tmp_path):
     assert 0.0 < summary["final_coverage"] <= 1.0 and summary["bag_healthy"]
     assert summary["bag_topics"]["/step_result"]["count"] >= 151
     assert summary["bag_topics"]["/action"]["count"] == 150
-    assert set(summary["exit_codes"].values()) == {0}, summary["exit_codes"]  # explore_node ended by itself
+    # every process of the launch files, each stopped cleanly once the mission had ended
+    assert summary["exit_codes"] == {"recorder_node": 0, "mapper_node": 0, "policy_server_node": 0,
+                                     "explore_node": 0}, summary["exit_codes"]
     assert "coverage" in result.stdout.splitlines()[-1] and "dqn + best-position" in result.stdout
     for picture in ("coverage.png", "trajectory.png"):
         assert (tmp_path / picture).read_bytes()[:4] == b"\x89PNG"
