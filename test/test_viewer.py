@@ -11,7 +11,7 @@ import struct
 import time
 
 import pytest
-from conftest import wait_until
+from conftest import REPO, wait_until
 
 from mav_explore_bag.definitions import complete_definition
 from mav_explore_bag.viewer_node import FoxgloveServer, forwardable
@@ -266,3 +266,28 @@ def test_it_listens_on_loopback_only_and_exits_within_2_s_of_sigterm_while_servi
         client.wait(lambda: client.messages.get("/step_result"), "a step result", between=lambda: mapper.step(3))
         assert viewer.stop(signal.SIGTERM, timeout=2.0) <= 2.0, viewer.output()
         assert viewer.proc.returncode == 0, viewer.output()
+
+
+def test_the_shipped_layout_shows_the_mission_s_topics_and_real_step_result_fields():
+    """config/foxglove_layout.json (the app's layout export format) names only topics the graph publishes, plots
+    only fields StepResult has, and places every panel it configures."""
+    from mav_explore_msgs.msg import StepResult
+
+    from mav_explore_mapper import interface
+    from mav_explore_planning.explore_node import MARKERS_TOPIC, PATH_TOPIC
+    layout = json.loads((REPO / "config" / "foxglove_layout.json").read_text())
+    panels = layout["configById"]
+
+    def placed(tree) -> set[str]:
+        return {tree} if isinstance(tree, str) else placed(tree["first"]) | placed(tree["second"])
+
+    assert placed(layout["layout"]) == set(panels)
+    scene = panels["3D!map"]["topics"]
+    assert set(scene) == {"/" + interface.MAP_TOPIC, "/" + interface.POSE_TOPIC, "/" + PATH_TOPIC,
+                          "/" + MARKERS_TOPIC}
+    assert panels["3D!map"]["followTf"] == interface.FRAME_ID
+    assert panels["Image!observation"]["imageMode"]["imageTopic"] == "/observation"  # env_node's images
+    plotted = [path["value"] for panel in panels.values() for path in panel.get("paths", [])]
+    assert plotted and all(p.startswith("/" + interface.STEP_RESULT_TOPIC + ".") for p in plotted)
+    fields = StepResult.get_fields_and_field_types()
+    assert {p.split(".", 1)[1] for p in plotted} == {"coverage", "coverage_connected", "collision"} <= set(fields)
