@@ -54,6 +54,13 @@ class SimRobotNode(Node):
         self.odom_pub = self.create_publisher(Odometry, names.ODOM_TOPIC, LOCKSTEP_QOS)
         self.create_subscription(PoseStamped, names.GOAL_TOPIC, self._on_goal, LOCKSTEP_QOS)
         self.create_timer(period, self._tick)
+        x, y = self.position + self.world.origin
+        self.get_logger().info(
+            f"flying in '{spec}' from ({x:.2f}, {y:.2f}) m: publishing a scan on "
+            f"'{self.resolve_topic_name(names.SCAN_TOPIC)}' and odometry on "
+            f"'{self.resolve_topic_name(names.ODOM_TOPIC)}' every {period:g} s; waiting for goals on "
+            f"'{self.resolve_topic_name(names.GOAL_TOPIC)}' (flown at "
+            f"{self.speed:g} m/s, e.g. from mapper_node mode:=live)")
 
     def _on_goal(self, msg: PoseStamped) -> None:
         self.goal = np.array([msg.pose.position.x, msg.pose.position.y]) - self.world.origin

@@ -11,7 +11,10 @@ mav_explore_planning when the agent is stuck. It keeps the mapper's known map fr
 (mission.SubmapMosaic), and publishes the robot's path (nav_msgs/Path, `exploration_path`) and the frontiers and
 the current plan (visualization_msgs/MarkerArray, `exploration_markers`) for RViz or Foxglove.
 
-start_on_launch:=true runs one mission at start (the demo) and exits when it ends.
+start_on_launch:=true runs one mission at start (the demo) and exits when it ends. On SIGINT or SIGTERM a running
+mission ends as `aborted` (its goal aborted, the reason in the result's message) before the node goes, so that no
+client waits for a result for ever. It says at start what it serves and what it waits for, and logs every pause,
+resume and mission start (a goal that comes while paused starts paused).
 """
 from __future__ import annotations
 
@@ -31,6 +34,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from mav_explore_mapper.client import MapperUnavailable
 from mav_explore_mapper.commands import CommandError, move_length
 from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper import interface as mapper_names
 from mav_explore_mapper.interface import FRAME_ID
 from mav_explore_mapper.ros_messages import local_map_message, pose_message, step_output_from_message
 from mav_explore_planning.agents import AGENTS, DQN_MOVE_M, make_agent
@@ -172,8 +176,25 @@ class ExploreNode(Node):
         self._timer.cancel()
         self.paused = False
         self.create_service(SetBool, PAUSE_SERVICE, self._on_pause)
+        self._executing = False  # an action goal's execute callback has not returned yet
         if self.start_on_launch:
             self._launch_timer = self.create_timer(0.0, self._launch)
+        self._say_what_it_serves(mapper_namespace)
+
+    def _say_what_it_serves(self, mapper_namespace: str) -> None:
+        def rooted(name: str) -> str:  # as the transport's own node (namespace /) resolves it
+            return "/" + name.lstrip("/")
+        mapper = ", ".join(f"'{rooted(namespaced(mapper_namespace, name))}'" for name in (
+            (mapper_names.ACTION_TOPIC, mapper_names.STEP_RESULT_TOPIC) if self.mode == "live" else
+            (mapper_names.RESET_SERVICE, mapper_names.ACTION_TOPIC, mapper_names.STEP_RESULT_TOPIC)))
+        server = f", and policy_server_node on '{rooted(self.policy_service)}'" if self.agent_name == "dqn" else ""
+        missions = "one mission now (start_on_launch), then it exits" if self.start_on_launch else \
+            f"missions on action '{self.resolve_topic_name(EXPLORE_ACTION)}' (mav_explore_msgs/Explore)"
+        self.get_logger().info(
+            f"serving {missions}, pause_exploration on '{self.resolve_service_name(PAUSE_SERVICE)}'; path on "
+            f"'{self.resolve_topic_name(PATH_TOPIC)}', markers on '{self.resolve_topic_name(MARKERS_TOPIC)}'. "
+            f"A mission (mode {self.mode}, agent {self.agent_name}, global planner {self.planner_name}) waits for "
+            f"mapper_node on {mapper}{server}")
 
     # --------------------------------------------------------------------------------------------- missions
     def _on_goal(self, goal) -> GoalResponse:
@@ -201,13 +222,24 @@ class ExploreNode(Node):
 
     async def _execute(self, goal_handle):
         from rclpy.task import Future
-        self._finished = Future()
+        self._finished, self._executing = Future(), True
         try:
             self._begin(goal_handle, goal_handle.request)
         except (MapperUnavailable, ValueError, CommandError) as exc:
             goal_handle.abort()
+            self.get_logger().error(f"mission not started: {exc}")
             return Explore.Result(end_reason="error", message=str(exc), coverage=float("nan"))
-        return await self._finished
+        else:
+            return await self._finished
+        finally:
+            self._executing = False
+
+    def finish(self):
+        """On SIGINT or SIGTERM (spin_node calls it): a running mission ends as aborted, its goal with it; the
+        condition that the goal's result has been handed to the action server."""
+        if self.mission is not None:
+            self._end("aborted", "explore_node was stopped (SIGINT or SIGTERM) during the mission")
+        return lambda: not self._executing
 
     def _begin(self, goal_handle, goal) -> None:
         needed = planning_clearance(self.config)
@@ -222,7 +254,8 @@ class ExploreNode(Node):
             make_agent(self.agent_name, needed, seed=self.seed)
         self.mission = Mission(self.io, agent, make_planner(planner_name, needed), config, first, needed)
         self.goal_handle = goal_handle
-        self.get_logger().info(f"mission started: agent {self.agent_name}, global planner {planner_name}, "
+        paused = " paused (resume it with pause_exploration, data false)" if self.paused else ""
+        self.get_logger().info(f"mission started{paused}: agent {self.agent_name}, global planner {planner_name}, "
                                f"budget {config.max_steps} steps")
         if not self.paused:
             self._timer.reset()
@@ -258,8 +291,8 @@ class ExploreNode(Node):
         self.get_logger().info(f"mission ended ({reason}): coverage {r.coverage[-1]:.3f}, {r.steps} steps, "
                                f"{r.distance_m:.1f} m, {r.collisions} collisions, {r.planner_calls} planner calls")
         if self.goal_handle is not None:
-            {"cancelled": self.goal_handle.canceled, "error": self.goal_handle.abort}.get(
-                reason, self.goal_handle.succeed)()
+            {"cancelled": self.goal_handle.canceled, "error": self.goal_handle.abort,
+             "aborted": self.goal_handle.abort}.get(reason, self.goal_handle.succeed)()
             self._finished.set_result(result)
         elif self.start_on_launch:
             self.context.try_shutdown()  # the demo's mission is over: main() cleans up
@@ -267,13 +300,16 @@ class ExploreNode(Node):
 
     def _on_pause(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         """data true: the running mission holds the robot where it is (no command is sent); false: it goes on."""
-        self.paused = bool(request.data)
+        changed, self.paused = self.paused != bool(request.data), bool(request.data)
         if self.mission is not None:
             self._publish(self.mission)
             self._timer.reset()  # a pause takes effect at the next tick, between two moves
         response.success = True
         response.message = ("paused" if self.paused else "running") if self.mission is not None else \
             f"no mission running; the next one starts {'paused' if self.paused else 'running'}"
+        if changed:
+            at = f" at step {self.mission.result.steps}" if self.mission is not None else ""
+            self.get_logger().info(f"{'paused' if self.paused else 'resumed'}{at}: {response.message}")
         return response
 
     # ------------------------------------------------------------------------------------------- publishing

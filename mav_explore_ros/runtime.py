@@ -99,6 +99,16 @@ def _drain(executor: SingleThreadedExecutor, node: Node, quiet_s: float) -> None
             quiet_until, seen = time.monotonic() + quiet_s, node.activity()
 
 
+def _finish(executor: SingleThreadedExecutor, done: Callable[[], bool]) -> None:
+    """Spin until `done()`, within DRAIN_LIMIT_S, then a moment more for the answers that it scheduled."""
+    limit = time.monotonic() + DRAIN_LIMIT_S
+    while not done() and time.monotonic() < limit and rclpy.ok():
+        executor.spin_once(timeout_sec=0.02)
+    answered = min(time.monotonic() + 0.1, limit)
+    while time.monotonic() < answered and rclpy.ok():
+        executor.spin_once(timeout_sec=0.02)
+
+
 def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_s: float = 0.0,
               own_signals: bool = False) -> int:
     """Build a node and spin it until SIGINT/SIGTERM or shutdown; always destroy it and shut rclpy down.
@@ -109,10 +119,13 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
     built (imports included), a signal ends the building at once, as rclpy's handlers do, unless the node drains.
     With `drain_s` as well, the node goes on taking what has already arrived (a recorder's last messages) until
     its `activity()` count has not changed for drain_s seconds, within DRAIN_LIMIT_S in all, then exits. A node
-    that is still running EXIT_LIMIT_S after the first signal is ended with exit code 1 and every thread's stack on
-    stderr, so that no node hangs on a signal. A StartupError (a parameter refused or not declared by the node, a
-    missing parameter file, arguments ROS cannot parse) ends the process with exit code 2 and its message on
-    stderr; otherwise the exit code is the node's `exit_code` (default 0).
+    with a `finish()` method ends what it serves on a signal (an action's goal, whose client then gets a result):
+    finish() returns the condition that this is done, spun for within DRAIN_LIMIT_S. After a signal the process
+    ends as soon as the node is destroyed, and one that is still running EXIT_LIMIT_S after the first signal is
+    ended with exit code 1 and every thread's stack on stderr, so that no node hangs on a signal. A StartupError
+    (a parameter refused or not declared by the node, a missing parameter file, arguments ROS cannot parse) ends
+    the process with exit code 2 and its message on stderr; otherwise the exit code is the node's `exit_code`
+    (default 0).
     """
     own_signals = own_signals or drain_s > 0
     building = [True]
@@ -145,6 +158,8 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
             executor.add_node(node)
             while not _stop.is_set() and rclpy.ok():
                 executor.spin_once(timeout_sec=0.1)
+            if _stop.is_set() and hasattr(node, "finish"):
+                _finish(executor, node.finish())
             if drain_s:
                 _drain(executor, node, drain_s)
     except StartupError as exc:
@@ -161,7 +176,14 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return getattr(node, "exit_code", 0)
+    code = getattr(node, "exit_code", 0)
+    if _stop.is_set():
+        # All is cleaned up: the interpreter's own teardown, which took 3 to 6 s in a process holding torch on the
+        # loaded 2-core VM, is skipped so that a signalled node exits at once.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 def _refused(exc: StartupError) -> int:

@@ -1,6 +1,7 @@
 """explore_node as other stacks use it: a mission is a ROS action served beside mapper_node and
 policy_server_node, each in its own process; its feedback, result, path and markers arrive over ROS; a mission
-can be cancelled; a second goal during a mission is refused; the launch mission ends the node by itself."""
+can be cancelled; a second goal during a mission is refused; the launch mission ends the node by itself; a signal
+mid-mission aborts the goal with a result; the node says what it serves and logs pauses."""
 from __future__ import annotations
 
 import signal
@@ -36,6 +37,28 @@ def result_of(ros, handle, process):
     future = handle.get_result_async()
     wait_until(future.done, TIMEOUT_S, "the mission's result", spin_node=ros, process=process)
     return future.result()
+
+
+def pause_client(ros):
+    """ask(paused) -> the pause_exploration service's response."""
+    from std_srvs.srv import SetBool
+    pause = ros.create_client(SetBool, "pause_exploration")
+
+    def ask(paused: bool):
+        future = pause.call_async(SetBool.Request(data=paused))
+        wait_until(future.done, TIMEOUT_S, "the pause service's answer", spin_node=ros)
+        return future.result()
+    return pause, ask
+
+
+def said(process, text: str) -> bool:
+    return text in process.output()
+
+
+def wait_for_words(ros, process, text: str) -> None:
+    """Until the process has written `text` (its log lines reach the file in their own time)."""
+    wait_until(lambda: said(process, text), TIMEOUT_S, f"{process.name} saying {text!r}", spin_node=ros,
+               process=process)
 
 
 def test_a_dqn_mission_over_ros_reports_its_progress_and_ends_at_its_budget(start_node, ros, tmp_path,
@@ -97,7 +120,6 @@ def test_a_cancelled_mission_stops_where_it_is(start_node, ros, explore_client):
 
 def test_a_paused_mission_holds_and_resumes(start_node, ros, explore_client):
     from mav_explore_msgs.msg import StepResult
-    from std_srvs.srv import SetBool
 
     from mav_explore_mapper.interface import LOCKSTEP_QOS
     processes = [start_node("mapper_node", ["-p", "world:=rooms:seed=2"]),
@@ -105,12 +127,7 @@ def test_a_paused_mission_holds_and_resumes(start_node, ros, explore_client):
     feedback, answers = [], []
     handle = send(ros, explore_client, feedback, max_steps=400, global_planner="none")
     wait_until(lambda: feedback and feedback[-1].steps >= 20, TIMEOUT_S, "20 steps of feedback", spin_node=ros)
-    pause = ros.create_client(SetBool, "pause_exploration")
-
-    def ask(paused: bool):
-        future = pause.call_async(SetBool.Request(data=paused))
-        wait_until(future.done, TIMEOUT_S, "the pause service's answer", spin_node=ros)
-        return future.result()
+    pause, ask = pause_client(ros)
     assert ask(True).message == "paused"
     wait_until(lambda: feedback[-1].state == "paused", TIMEOUT_S, "feedback saying paused", spin_node=ros)
     subscription = ros.create_subscription(StepResult, "step_result", answers.append, LOCKSTEP_QOS)
@@ -141,3 +158,46 @@ def test_bad_parameters_and_a_missing_mapper_are_reported(start_node):
                                         "timeout:=1.0"], wait=False)
     assert alone.proc.wait(timeout=TIMEOUT_S) == 1
     assert "mission not started" in alone.output() and "reset" in alone.output()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_mid_mission_aborts_its_goal_and_the_client_gets_the_result(start_node, ros, explore_client, sig):
+    from action_msgs.msg import GoalStatus
+    processes = [start_node("mapper_node", ["-p", "world:=rooms:seed=2"]),
+                 start_node("explore_node", ["-p", "agent:=frontier"])]
+    feedback = []
+    handle = send(ros, explore_client, feedback, max_steps=100000, global_planner="none")
+    result = handle.get_result_async()
+    wait_until(lambda: feedback and feedback[-1].steps >= 20, TIMEOUT_S, "20 steps of feedback", spin_node=ros)
+    explorer = processes[1]
+    assert explorer.stop(sig, timeout=5.0) <= 3.0 and explorer.proc.returncode == 0, explorer.output()
+    wait_until(result.done, TIMEOUT_S, "the aborted mission's result", spin_node=ros)
+    answer = result.result()
+    assert answer.status == GoalStatus.STATUS_ABORTED, answer.status
+    assert answer.result.end_reason == "aborted" and "SIGINT or SIGTERM" in answer.result.message
+    assert answer.result.steps >= 20
+    assert said(explorer, "mission ended (aborted)"), explorer.output()
+
+
+def test_it_says_what_it_serves_logs_pauses_and_a_goal_that_starts_paused(start_node, ros, explore_client):
+    start_node("mapper_node", ["-p", "world:=rooms:seed=2"])
+    explorer = start_node("explore_node", ["-p", "agent:=frontier"])
+    wait_for_words(ros, explorer, "serving missions on action '/explore'")
+    for text in ("pause_exploration on '/pause_exploration'", "mapper_node on '/reset', '/action', '/step_result'",
+                 "path on '/exploration_path'", "agent frontier"):
+        assert said(explorer, text), (text, explorer.output())
+    pause, ask = pause_client(ros)
+    assert ask(True).message == "no mission running; the next one starts paused"
+    wait_for_words(ros, explorer, "paused: no mission running; the next one starts paused")
+    handle = send(ros, explore_client, [], max_steps=30, global_planner="none")
+    wait_for_words(ros, explorer, "mission started paused")
+    assert ask(False).message == "running"
+    wait_for_words(ros, explorer, "resumed at step 0: running")
+    assert result_of(ros, handle, explorer).result.steps == 30
+    ros.destroy_client(pause)
+
+
+def test_sim_robot_node_says_what_it_publishes_and_waits_for(start_node, ros):
+    robot = start_node("sim_robot_node", ["-p", "world:=rooms:seed=1"])
+    wait_for_words(ros, robot, "waiting for goals on '/goal'")
+    assert said(robot, "publishing a scan on '/scan' and odometry on '/odom' every 0.05 s"), robot.output()
