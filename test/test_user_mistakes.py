@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 BIN = Path(sys.executable).parent  # .venv/bin, where `make setup` puts every command
-# A run of a few seconds: 40 steps, a small replay, one evaluation episode at the end.
+# A short run: 40 steps, a small replay, one evaluation episode at its end.
 RUN_OPTIONS = ["--steps", "40", "--envs", "1", "--buffer-size", "1000", "--eval-every", "0", "--eval-worlds", "1",
                "--eval-spawns", "1", "--checkpoint-every", "0"]
 
