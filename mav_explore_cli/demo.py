@@ -57,13 +57,14 @@ def run(args) -> int:
     from rclpy.action import ActionClient
     from rclpy.node import Node
     from rclpy.serialization import deserialize_message
+    from rclpy.time import Time
     from std_srvs.srv import SetBool
 
     from mav_explore_bag.reader import BagReader, check
     from mav_explore_bag.recorder_node import is_recording
     from mav_explore_cli import evaluate, plots
     from mav_explore_cli.launch import Supervisor
-    from mav_explore_mapper.interface import MAP_QOS, MAP_TOPIC
+    from mav_explore_mapper.interface import LOCKSTEP_QOS, MAP_QOS, MAP_TOPIC, STEP_RESULT_TOPIC
     from mav_explore_mapper.ros_messages import occupancy_from_grid_message
     from mav_explore_mapper.worlds import make_world
     from mav_explore_planning.explore_node import EXPLORE_ACTION, PAUSE_SERVICE
@@ -96,8 +97,13 @@ def run(args) -> int:
 
         explore = ActionClient(node, Explore, EXPLORE_ACTION)
         pause = node.create_client(SetBool, PAUSE_SERVICE)
-        maps = []
-        node.create_subscription(OccupancyGrid, MAP_TOPIC, maps.append, MAP_QOS)
+        # The mapper publishes its map within map_period of a step: the bag's last map is the final one once a
+        # map is newer than the last answer.
+        stamps = {}
+        for topic, message_type, qos in ((MAP_TOPIC, OccupancyGrid, MAP_QOS),
+                                         (STEP_RESULT_TOPIC, StepResult, LOCKSTEP_QOS)):
+            node.create_subscription(message_type, topic, lambda message, topic=topic: stamps.update(
+                {topic: Time.from_msg(message.header.stamp)}), qos)
 
         def set_paused(paused: bool) -> None:
             answer = pause.call_async(SetBool.Request(data=paused))
@@ -122,8 +128,8 @@ def run(args) -> int:
             spin_until(lambda: finished.done() or bar.n > steps, "mission progress", 60.0)
         bar.close()
         mission = finished.result().result
-        maps_at_end = len(maps)
-        spin_until(lambda: len(maps) > maps_at_end, "map after the mission", 10.0)  # the bag's last map is final
+        spin_until(lambda: MAP_TOPIC in stamps and stamps[MAP_TOPIC] > stamps.get(STEP_RESULT_TOPIC, Time()),
+                   "map after the last step", 30.0)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
