@@ -10,8 +10,8 @@ def main(argv: list[str] | None = None) -> int:
     use_own_prefix()
     parser = argparse.ArgumentParser(prog="mav-explore", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
-    from mav_explore_cli import bag, bench, demo, evaluate, launch, ros, train, train_autoencoder
-    for command in (bag, bench, demo, evaluate, launch, ros, train, train_autoencoder):
+    from mav_explore_cli import bag, bench, compare, demo, evaluate, launch, ros, train, train_autoencoder
+    for command in (bag, bench, compare, demo, evaluate, launch, ros, train, train_autoencoder):
         command.add_parser(commands)
     args = parser.parse_args(argv)
     return int(args.run(args) or 0)

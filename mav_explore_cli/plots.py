@@ -13,15 +13,11 @@ from mav_explore_mapper.cells import FREE, OCCUPIED  # noqa: E402
 from mav_explore_mapper.worlds import World  # noqa: E402
 
 
-def _curves_plot(lines: dict[str, tuple], path: Path, xlabel: str, ylabel: str, title: str, marker: str | None = None,
-                 level: tuple[float, str] | None = None) -> Path:
-    """Lines of coverage (0..1) against steps, an optional dashed level, the legend beside the axes (where it hides
-    no curve)."""
+def _curves_plot(lines: dict[str, tuple], path: Path, xlabel: str, ylabel: str, title: str) -> Path:
+    """Lines of coverage (0..1) against steps, the legend beside the axes (where it hides no curve)."""
     fig, ax = plt.subplots(figsize=(9, 4), layout="constrained")
     for label, (steps, values) in lines.items():
-        ax.plot(steps, values, marker=marker, label=label)
-    if level is not None:
-        ax.axhline(level[0], color="grey", linestyle="--", label=level[1])
+        ax.plot(steps, values, label=label)
     ax.set(xlabel=xlabel, ylabel=ylabel, title=title, ylim=(0, 1))
     ax.grid(alpha=0.3)
     fig.legend(loc="outside right upper")
@@ -34,13 +30,6 @@ def coverage_plot(curves: dict[str, np.ndarray], path: Path, title: str = "Cover
     """One line per run: coverage (observed share of the observable free space) against steps."""
     return _curves_plot({label: (np.arange(len(c)), c) for label, c in curves.items()}, path, "step", "coverage",
                         title)
-
-
-def learning_curve_plot(runs: dict[str, tuple[list[int], list[float]]], random_level: float, path: Path,
-                        title: str = "Learning curve") -> Path:
-    """Evaluation coverage against environment steps, one line per run, the random policy as a dashed level."""
-    return _curves_plot(runs, path, "environment steps", "mean coverage at the episode's end", title, marker="o",
-                        level=(random_level, "random (no repeated refused move)"))
 
 
 def _extent(shape: tuple[int, int], origin: tuple[float, float], resolution: float) -> tuple[float, ...]:
@@ -82,6 +71,44 @@ def trajectory_plot(truth: World | None, known: np.ndarray, origin: tuple[float,
         else [Patch(facecolor=grey, label="unknown")]
     ax.set(xlabel="x [m]", ylabel="y [m]", title=title)
     fig.legend(handles=cells + ax.get_legend_handles_labels()[0], loc="outside right center")  # clear of the title
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def interval_bars(summaries: dict[str, dict], path: Path, title: str) -> Path:
+    """One group of bars per world kind (and all), one bar per policy: its mean with the 95 % interval."""
+    kinds = [k for k in next(iter(summaries.values())) if k != "all"] + ["all"]
+    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(kinds) * len(summaries) / 2), 4), layout="constrained")
+    width = 0.8 / len(summaries)
+    for k, (label, summary) in enumerate(summaries.items()):
+        means = np.array([summary[kind]["mean"] for kind in kinds])
+        errors = np.array([[summary[kind]["mean"] - summary[kind]["low"] for kind in kinds],
+                           [summary[kind]["high"] - summary[kind]["mean"] for kind in kinds]])
+        ax.bar(np.arange(len(kinds)) + (k - (len(summaries) - 1) / 2) * width, means, width, yerr=errors,
+               capsize=3, label=label)
+    ax.set_xticks(np.arange(len(kinds)), kinds)
+    ax.set(ylabel="mean final coverage", title=title, ylim=(0, 1))
+    ax.grid(alpha=0.3, axis="y")
+    fig.legend(loc="outside right upper")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def learning_curve_bands(runs: dict[str, tuple[list[int], list[float], list[float], list[float]]],
+                         levels: dict[str, float], path: Path, title: str) -> Path:
+    """Evaluation coverage against environment steps: each run's mean with its 95 % interval as a band, and the
+    baselines' levels on the same episodes as dashed lines."""
+    fig, ax = plt.subplots(figsize=(9, 4), layout="constrained")
+    for label, (steps, means, lows, highs) in runs.items():
+        line, = ax.plot(steps, means, marker="o", label=label)
+        ax.fill_between(steps, lows, highs, color=line.get_color(), alpha=0.2)
+    for (label, level), style in zip(levels.items(), ("--", ":", "-.")):
+        ax.axhline(level, color="grey", linestyle=style, label=label)
+    ax.set(xlabel="environment steps", ylabel="mean coverage at the episode's end", title=title, ylim=(0, 1))
+    ax.grid(alpha=0.3)
+    fig.legend(loc="outside right upper")
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

@@ -57,8 +57,10 @@ def add_parser(commands) -> None:
                         help="step the environments in this process (fastest on 2 cores) or one process each")
     parser.add_argument("--observation", choices=("thesis", "extended"), help="overrides the preset's")
     parser.add_argument("--buffer-size", type=whole_number(1), help="overrides the preset's replay capacity")
-    parser.add_argument("--world", default="primitives", help="training worlds: a kind (primitives, rooms, mixed) "
-                        "draws a new one every 10,000 steps; or one world spec (rooms:seed=3, map:PATH.yaml)")
+    parser.add_argument("--world", default="primitives",
+                        help="training worlds: a kind (primitives, rooms, maze, forest) or a mixture (mixed: "
+                             "primitives or rooms; any: every kind) draws a new one every episode (every 10,000 "
+                             "steps under --rules thesis); or one world spec (rooms:seed=3, map:PATH.yaml)")
     parser.add_argument("--eval-every", type=whole_number(0), default=25_000,
                         help="environment steps between greedy evaluations (0: none)")
     parser.add_argument("--eval-worlds", type=whole_number(0), default=20,
@@ -94,26 +96,44 @@ def add_parser(commands) -> None:
 
 
 def learning_curve(args) -> int:
-    import numpy as np
-
+    """Each run's greedy evaluations (mean and 95 % interval) against environment steps, and random's and the
+    frontier teacher's levels on the same evaluation episodes, under the first run's rules."""
     from mav_explore_cli import plots
-    from mav_explore_rl.training import EVAL_SEED_BASE, evaluate, random_policy
-    runs, worlds = {}, None
+    from mav_explore_rl import evaluation
+    from mav_explore_rl.training import load_checkpoint, saved_run_config
+    runs = {}
     for folder in args.runs:
-        evaluations = json.loads((folder / "evaluations.json").read_text())
+        path = folder / "evaluations.json"
+        if not path.is_file():
+            print(f"learning-curve: '{folder}' is not a run folder (no evaluations.json)")
+            return 2
+        evaluations = json.loads(path.read_text())
         if not evaluations:
             print(f"learning-curve: '{folder}' has no evaluation yet")
             return 1
         runs[folder.name] = evaluations
-        worlds = worlds or tuple(evaluations[0]["worlds"])
-    random_levels = [r["final_coverage"] for r in evaluate(random_policy(), worlds, seed=EVAL_SEED_BASE)]
+    try:
+        first = saved_run_config(load_checkpoint(args.runs[0])["run"])
+    except ValueError as exc:
+        print(f"learning-curve: {exc}")
+        return 2
+    episodes = evaluation.eval_episodes(evaluation.kinds_of(first.world), first.eval_worlds or 20, first.eval_spawns)
+    levels = {}
+    for label, factory in (("random", evaluation.random_factory()), ("frontier teacher", evaluation.frontier_factory())):
+        summary = evaluation.summarise(evaluation.run_episodes(factory, episodes, first.env_config))
+        levels[f"{label} ({summary['all']['mean']:.3f})"] = summary["all"]["mean"]
+
+    def band(entries):
+        blocks = [e.get("summary", {}).get("all", {"low": e["mean_final_coverage"],
+                                                    "high": e["mean_final_coverage"]}) for e in entries]
+        return ([e["step"] for e in entries], [e["mean_final_coverage"] for e in entries],
+                [b["low"] for b in blocks], [b["high"] for b in blocks])
     out = args.out or args.runs[0] / "learning_curve.png"
     out.parent.mkdir(parents=True, exist_ok=True)
-    plots.learning_curve_plot({name: ([e["step"] for e in ev], [e["mean_final_coverage"] for e in ev])
-                               for name, ev in runs.items()}, float(np.mean(random_levels)), out,
-                              title=f"Greedy coverage at the episode budget on {len(worlds)} unseen worlds")
-    print(json.dumps({"random_mean_final_coverage": round(float(np.mean(random_levels)), 4),
-                      "runs": {name: ev[-1] for name, ev in runs.items()}, "picture": str(out)}, indent=2))
+    plots.learning_curve_bands({name: band(ev) for name, ev in runs.items()}, levels, out,
+                               title=f"Greedy coverage at the episode's end on {len(episodes)} unseen episodes")
+    print(json.dumps({"levels": levels, "runs": {name: ev[-1].get("summary", ev[-1]) for name, ev in runs.items()},
+                      "picture": str(out)}, indent=2))
     return 0
 
 
@@ -121,8 +141,8 @@ def check_world(world: str) -> None:
     """WorldSpecError for a --world the environments would refuse at their first reset, after the start."""
     from mav_explore_mapper.config import MapperConfig
     from mav_explore_mapper.worlds import make_world
-    from mav_explore_rl.env import GENERATED_KINDS
-    for spec in GENERATED_KINDS if world == "mixed" else (world,):
+    from mav_explore_rl.env import MIXTURES
+    for spec in MIXTURES.get(world, (world,)):
         make_world(spec, MapperConfig().resolution)
 
 

@@ -1,4 +1,5 @@
-"""Ground-truth 2D worlds: the thesis' sliced primitives, indoor floors of rooms, and ROS map_server maps.
+"""Ground-truth 2D worlds: the thesis' sliced primitives, indoor floors of rooms, mazes of corridors, forests of
+thin trunks, and ROS map_server maps.
 
 A world is a boolean grid, True where the robot cannot be, at a resolution of its own: generated worlds at the
 resolution they are asked for (the mapper's voxel size), maps at their own pixels (or at the voxel size when they
@@ -185,6 +186,74 @@ def rooms_world(seed: int, resolution: float = 0.2, width: float = 40.0, height:
     return World(close_with_frame(occupied), resolution, (0.0, 0.0), f"rooms:seed={seed}")
 
 
+def maze_world(seed: int, resolution: float = 0.2, width: float = 30.0, height: float = 20.0,
+               corridor_width: float = 1.6, wall: float = 0.4) -> World:
+    """A perfect maze (one path between any two places: a depth-first spanning tree of a grid of corridor
+    cells), corridors `corridor_width` wide between walls `wall` thick: dead ends and long detours, the
+    opposite of the primitives' open space."""
+    shape = grid_shape(width, height, resolution)
+    for name, value in (("corridor_width", corridor_width), ("wall", wall)):
+        if not (math.isfinite(value) and value > 0):
+            raise WorldSpecError(f"option '{name}' must be a positive number of metres, got {value}")
+    rng = np.random.default_rng(seed)
+    free, thick = max(1, int(round(corridor_width / resolution))), max(1, int(round(wall / resolution)))
+    pitch = free + thick
+    rows, cols = (shape[0] - thick) // pitch, (shape[1] - thick) // pitch
+    if rows < 1 or cols < 1:
+        raise WorldSpecError(f"a {width} m x {height} m maze has no room for one corridor of {corridor_width} m")
+    occupied = np.ones(shape, dtype=bool)
+
+    def carve(r: int, c: int, dr: int = 0, dc: int = 0) -> None:
+        """Open cell (r, c), and the wall towards its neighbour (r + dr, c + dc) when one is given."""
+        top, left = thick + r * pitch, thick + c * pitch
+        occupied[top:top + free, left:left + free] = False
+        if dr or dc:
+            occupied[top + (free if dr > 0 else -thick if dr < 0 else 0):
+                     top + (free + thick if dr > 0 else 0 if dr < 0 else free),
+                     left + (free if dc > 0 else -thick if dc < 0 else 0):
+                     left + (free + thick if dc > 0 else 0 if dc < 0 else free)] = False
+    seen = np.zeros((rows, cols), dtype=bool)
+    stack = [(int(rng.integers(rows)), int(rng.integers(cols)))]
+    seen[stack[0]] = True
+    carve(*stack[0])
+    while stack:
+        r, c = stack[-1]
+        options = [(dr, dc) for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1))
+                   if 0 <= r + dr < rows and 0 <= c + dc < cols and not seen[r + dr, c + dc]]
+        if not options:
+            stack.pop()
+            continue
+        dr, dc = options[int(rng.integers(len(options)))]
+        carve(r, c, dr, dc)
+        seen[r + dr, c + dc] = True
+        carve(r + dr, c + dc)
+        stack.append((r + dr, c + dc))
+    return World(close_with_frame(occupied), resolution, (0.0, 0.0), f"maze:seed={seed}")
+
+
+def forest_world(seed: int, resolution: float = 0.2, width: float = 40.0, height: float = 30.0,
+                 trees: float = 15.0, min_radius: float = 0.15, max_radius: float = 0.4) -> World:
+    """Trunks: discs of random radius, `trees` per 100 m^2, placed uniformly (they may touch): clutter that
+    hides what lies behind it, seen as many one- or two-voxel obstacles."""
+    shape = grid_shape(width, height, resolution)
+    if not (math.isfinite(trees) and trees >= 0):
+        raise WorldSpecError(f"option 'trees' must be a number of trunks per 100 m^2 >= 0, got {trees}")
+    if not (0 < min_radius <= max_radius and math.isfinite(max_radius)):
+        raise WorldSpecError(f"options 'min_radius' {min_radius} and 'max_radius' {max_radius} must satisfy "
+                             "0 < min_radius <= max_radius")
+    rng = np.random.default_rng(seed)
+    xs, ys = _cell_centres(shape, resolution)
+    occupied = np.zeros(shape, dtype=bool)
+    for _ in range(int(round(trees * width * height / 100.0))):
+        x, y = rng.uniform(0, width), rng.uniform(0, height)
+        radius = rng.uniform(min_radius, max_radius)
+        reach = int(math.ceil(radius / resolution)) + 1
+        r, c = int(y / resolution), int(x / resolution)
+        rows, cols = slice(max(r - reach, 0), r + reach + 1), slice(max(c - reach, 0), c + reach + 1)
+        occupied[rows, cols] |= np.hypot(xs[None, cols] - x, ys[rows, None] - y) <= radius
+    return World(close_with_frame(occupied), resolution, (0.0, 0.0), f"forest:seed={seed}")
+
+
 def map_world(path: str, resolution: float = 0.2) -> World:
     """A ROS map_server map at its own pixels (resampled to `resolution` only when it is coarser); unknown pixels
     (the inside of walls and shelves in SLAM maps) block like walls."""
@@ -224,9 +293,9 @@ def make_world(spec: str, resolution: float = 0.2) -> World:
             raise
         except ValueError as exc:
             raise WorldSpecError(str(exc)) from exc
-    builders = {"primitives": primitives_world, "rooms": rooms_world}
+    builders = {"primitives": primitives_world, "rooms": rooms_world, "maze": maze_world, "forest": forest_world}
     if kind not in builders:
-        raise WorldSpecError(f"unknown world kind '{kind}' in spec '{spec}' (known: primitives, rooms, map)")
+        raise WorldSpecError(f"unknown world kind '{kind}' in spec '{spec}' (known: {', '.join(builders)}, map)")
     options = _parse_options(kind, rest)
     known = [name for name in inspect.signature(builders[kind]).parameters if name != "resolution"]
     unknown = [name for name in options if name not in known]

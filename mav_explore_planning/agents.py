@@ -21,6 +21,7 @@ from mav_explore_planning.planners import FrontierPlanner
 
 AGENTS = ("random", "frontier", "dqn")
 DQN_MOVE_M = 0.5
+SHIELD_CLEARANCE_M = 0.3  # the DQN's shield: the planners' robot radius, as in training (EnvConfig)
 
 
 class RandomAgent:
@@ -72,15 +73,24 @@ class FrontierAgent:
         return self._last
 
 
+def shielded_moves(output: StepOutput, shield: bool = True) -> np.ndarray:
+    """The moves the DQN may choose after `output`: those its known submap does not show blocked
+    (mav_explore_rl.shield), or all four without the shield (the thesis' behaviour)."""
+    from mav_explore_rl.shield import ALL_ALLOWED, allowed_from_output
+    return allowed_from_output(output, SHIELD_CLEARANCE_M) if shield else ALL_ALLOWED.copy()
+
+
 class DQNAgent:
     name = "dqn"
 
-    def __init__(self, policy):
-        """`policy`: a LoadedPolicy (mav_explore_rl.policy.load_policy), loaded once for many missions."""
+    def __init__(self, policy, shield: bool = True):
+        """`policy`: a LoadedPolicy (mav_explore_rl.policy.load_policy), loaded once for many missions;
+        `shield`: mask the moves the known map shows blocked (shielded_moves)."""
         from mav_explore_rl.policy import PolicyServer
         channels, size = policy.shape
         self.server = PolicyServer(frames=channels // 2, size=size)
         self.server.accept(policy)
+        self.shield = shield
         self.stopped = ""
         self._last_action, self._collision = -1, False
 
@@ -90,17 +100,18 @@ class DQNAgent:
         size = output.esdf.shape[0]
         self._observation = self.server.observe(0, output.esdf, output.occupancy, size, size, output.max_distance,
                                                 self._last_action, self._collision)
+        self._allowed = shielded_moves(output, self.shield)
 
     def act(self, known_map, position) -> Move:
         from mav_explore_rl.policy import PolicyError
-        answer = self.server.act(self._observation, self._last_action, self._collision)
+        answer = self.server.act(self._observation, self._last_action, self._collision, self._allowed)
         if answer.error:
             raise PolicyError(answer.error)
         return Move(answer.action, DQN_MOVE_M)
 
 
-def make_agent(name: str, needed_clearance: float, policy=None, seed: int = 0):
-    """`policy`: the dqn agent's LoadedPolicy."""
+def make_agent(name: str, needed_clearance: float, policy=None, seed: int = 0, shield: bool = True):
+    """`policy`: the dqn agent's LoadedPolicy; `shield`: the dqn agent's."""
     if name == "random":
         return RandomAgent(seed)
     if name == "frontier":
@@ -108,6 +119,6 @@ def make_agent(name: str, needed_clearance: float, policy=None, seed: int = 0):
     if name == "dqn":
         if policy is None:
             raise ValueError("the dqn agent needs a policy (load_policy of a model.pt of mav-explore train)")
-        return DQNAgent(policy)
+        return DQNAgent(policy, shield)
     raise ValueError(f"unknown agent '{name}' ({', '.join(AGENTS)})")
 

@@ -37,11 +37,12 @@ from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper import interface as mapper_names
 from mav_explore_mapper.interface import FRAME_ID
 from mav_explore_mapper.ros_messages import local_map_message, pose_message, step_output_from_message
-from mav_explore_planning.agents import AGENTS, DQN_MOVE_M, make_agent
+from mav_explore_planning.agents import AGENTS, DQN_MOVE_M, make_agent, shielded_moves
 from mav_explore_planning.frontiers import frontier_mask
 from mav_explore_planning.lattice import Move, moved
 from mav_explore_planning.mission import FlownMove, Mission, MissionConfig, SubmapMosaic
 from mav_explore_planning.planners import PLANNERS, make_planner, planning_clearance
+from mav_explore_rl.shield import mask_bits
 from mav_explore_ros.names import namespaced
 from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
 
@@ -53,7 +54,7 @@ SERVER_STARTUP_S = 60.0  # how long a mission's first get_action waits for polic
 
 class ServerAgent:
     """The dqn agent through policy_server_node: each answer's submap goes to `get_action` (the server keeps this
-    actor's frame stack), the answer's action is the move."""
+    actor's frame stack) with the moves the shield allows, the answer's action is the move."""
     name = "dqn"
 
     def __init__(self, transport, service: str, actor_id: int):
@@ -66,7 +67,8 @@ class ServerAgent:
 
     def act(self, known_map, position) -> Move:
         request = GetAction.Request(actor_id=self.actor_id, last_action=-1 if self._move is None else self._move.action,
-                                    collision=bool(self._output.collision) and self._move is not None)
+                                    collision=bool(self._output.collision) and self._move is not None,
+                                    allowed_moves=mask_bits(shielded_moves(self._output)))
         request.submap = local_map_message(self._output, Header(frame_id=FRAME_ID))
         # The first request waits longer: a policy server started beside this node may still be loading torch.
         response = self.transport.call(GetAction, self.service, request,

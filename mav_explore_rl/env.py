@@ -33,7 +33,10 @@ from mav_explore_mapper.commands import ACTION_NAMES, StepOutput
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, DenoiseFn, FrameStack, observation_frame
 from mav_explore_rl.shield import ALL_ALLOWED, allowed_from_output
 
-GENERATED_KINDS = ("primitives", "rooms")
+GENERATED_KINDS = ("primitives", "rooms", "maze", "forest")
+# What a world spec of several kinds draws from, each new world: "mixed" the thesis-like pair the presets were
+# tuned on, "any" every generated kind.
+MIXTURES = {"mixed": ("primitives", "rooms"), "any": GENERATED_KINDS}
 
 
 @dataclass(frozen=True)
@@ -167,12 +170,13 @@ class MavExploreEnv(gym.Env):
     def _next_world(self, force_new: bool) -> str:
         """The spec for this episode: a given world as it is, or a generated kind with a seed of our own."""
         kind, _, options = self.world_spec.partition(":")
-        if kind not in GENERATED_KINDS + ("mixed",) or "seed=" in options:
+        if kind not in GENERATED_KINDS + tuple(MIXTURES) or "seed=" in options:
             return self.world_spec
         every = self.config.world_change_steps
         if self._world is None or force_new or (every and self._world_steps >= every):
-            if kind == "mixed":  # each new world of one of the generated kinds
-                kind, options = GENERATED_KINDS[int(self.np_random.integers(len(GENERATED_KINDS)))], ""
+            if kind in MIXTURES:  # each new world of one of the mixture's kinds
+                kinds = MIXTURES[kind]
+                kind, options = kinds[int(self.np_random.integers(len(kinds)))], ""
             seed = int(self.np_random.integers(2**31 - 1))
             self._world = f"{kind}:seed={seed}" + (f",{options}" if options else "")
             self._world_steps = 0

@@ -17,10 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mav_explore_rl.env import EnvConfig, MavExploreEnv
+from mav_explore_rl.env import MIXTURES, EnvConfig, MavExploreEnv
 
 EVAL_SEED_BASE = 2**40
-EVAL_KINDS = ("primitives", "rooms")
+EVAL_KINDS = MIXTURES["mixed"]
 BOOTSTRAP_RESAMPLES = 10_000
 
 
@@ -43,7 +43,7 @@ def eval_episodes(kinds=EVAL_KINDS, worlds: int = 20, spawns: int = 2) -> tuple[
 def kinds_of(world: str) -> tuple[str, ...]:
     """The kinds a training world spec draws from: evaluation uses unseen worlds of the same kinds."""
     kind = world.split(":")[0]
-    return EVAL_KINDS if kind == "mixed" else (kind,)
+    return MIXTURES.get(kind, (kind,))
 
 
 def interval(values, confidence: float = 0.95, seed: int = 0) -> tuple[float, float, float]:

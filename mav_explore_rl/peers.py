@@ -18,6 +18,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from mav_explore_rl import evaluation
 from mav_explore_rl.env import MavExploreEnv
@@ -62,6 +63,17 @@ def _extractor_class():
     return TorsoExtractor
 
 
+def _progress_callback(bar):
+    """An SB3 callback that moves a tqdm bar to the learner's step count (SB3's own bar needs rich)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Progress(BaseCallback):
+        def _on_step(self) -> bool:
+            bar.update(self.num_timesteps - bar.n)
+            return True
+    return Progress()
+
+
 def _make_env(world: str, run) -> gym.Env:
     return PooledView(MavExploreEnv(world=world, config=run.env_config, denoiser=None))
 
@@ -85,6 +97,14 @@ def make_model(algo: str, run, env):
     raise ValueError(f"unknown algorithm '{algo}' (one of {', '.join(ALGOS)})")
 
 
+def load_peer(folder: Path):
+    """(the SB3 model of a `--algo sb3-*` run folder, the rules it was trained under)."""
+    from stable_baselines3 import A2C, DQN, PPO
+    about = json.loads((Path(folder) / "peer.json").read_text())
+    classes = {"sb3-dqn": DQN, "sb3-ppo": PPO, "sb3-a2c": A2C}
+    return classes[about["algo"]].load(Path(folder) / "model.zip", device="cpu"), about["rules"]
+
+
 def sb3_factory(model):
     """The SB3 policy, deterministic, on the pooled view (evaluation.run_episodes' factory)."""
     def factory():
@@ -106,10 +126,12 @@ def train_peer(algo: str, run, out: Path) -> dict:
     env.seed(run.seed)
     model = make_model(algo, run, env)
     started = time.monotonic()
-    model.learn(total_timesteps=run.steps, progress_bar=run.progress)
+    with tqdm(total=run.steps, unit="step", disable=not run.progress, dynamic_ncols=True, desc=algo) as bar:
+        model.learn(total_timesteps=run.steps, callback=_progress_callback(bar))
     elapsed = time.monotonic() - started
     env.close()
     model.save(out / "model.zip")
+    (out / "peer.json").write_text(json.dumps({"algo": algo, "rules": run.rules, "world": run.world}))
     episodes = evaluation.eval_episodes(evaluation.kinds_of(run.world), run.eval_worlds, run.eval_spawns)
     results = evaluation.run_episodes(sb3_factory(model), episodes, run.env_config) if episodes else []
     evaluations = []

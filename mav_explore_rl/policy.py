@@ -365,8 +365,9 @@ class PolicyServer:
         self.policy = policy
 
     # ---------------------------------------------------------------------------------------------- requests
-    def act_on_observation(self, observation: np.ndarray, last_action: int, collision: bool) -> Answer:
-        """`observation`: the flat uint8 values of a stacked observation, C order."""
+    def act_on_observation(self, observation: np.ndarray, last_action: int, collision: bool,
+                           allowed=None) -> Answer:
+        """`observation`: the flat uint8 values of a stacked observation, C order; `allowed`: see act."""
         try:
             self._check_extras(last_action, collision)
             observation = np.asarray(observation, dtype=np.uint8)
@@ -378,16 +379,17 @@ class PolicyServer:
                 raise PolicyError("observation values must be 0 or 255")
         except PolicyError as exc:
             return self.answer_error(exc)
-        return self.act(observation.reshape(channels, size, size), last_action, collision)
+        return self.act(observation.reshape(channels, size, size), last_action, collision, allowed)
 
     def act_on_submap(self, actor: int, esdf: np.ndarray, occupancy: np.ndarray, width: int, height: int,
-                      max_distance: float, last_action: int, collision: bool) -> Answer:
-        """A raw submap joins `actor`'s frame stack (refilled when last_action is -1: an episode's start)."""
+                      max_distance: float, last_action: int, collision: bool, allowed=None) -> Answer:
+        """A raw submap joins `actor`'s frame stack (refilled when last_action is -1: an episode's start);
+        `allowed`: see act."""
         try:
             observation = self.observe(actor, esdf, occupancy, width, height, max_distance, last_action, collision)
         except PolicyError as exc:
             return self.answer_error(exc)
-        return self.act(observation, last_action, collision)
+        return self.act(observation, last_action, collision, allowed)
 
     def observe(self, actor: int, esdf: np.ndarray, occupancy: np.ndarray, width: int, height: int,
                 max_distance: float, last_action: int, collision: bool) -> np.ndarray:
@@ -429,19 +431,18 @@ class PolicyServer:
     def answer_error(self, exc: PolicyError) -> Answer:
         return Answer(version=self.policy.version if self.policy else 0, error=str(exc))
 
-    def act(self, observation: np.ndarray, last_action: int, collision: bool) -> Answer:
-        """The greedy action on a checked (2 * frames, size, size) stack; the refused move is never chosen."""
-        from mav_explore_rl.learner import refused_actions
+    def act(self, observation: np.ndarray, last_action: int, collision: bool, allowed=None) -> Answer:
+        """The greedy action on a checked (2 * frames, size, size) stack among the `allowed` moves ((4,) bool,
+        the shield's; all when None); the refused move is never chosen."""
+        from mav_explore_rl.learner import allowed_actions
         policy = self.policy  # one model for the whole request, whatever is swapped in meanwhile
         if policy is None:
             return Answer(error="no policy yet: waiting for weights from trainer_node (or give 'checkpoint')")
         learner = policy.learner
         q = learner.q_values(observation[None], [last_action], [collision], greedy=True)[0]
-        allowed = q.copy()
-        refused = int(refused_actions([last_action], [collision])[0]) if learner.config.mask_refused else -1
-        if refused >= 0:
-            allowed[refused] = -np.inf
-        return Answer(int(allowed.argmax()), q.astype(np.float32), policy.version)
+        mask = allowed_actions([last_action], [collision], None if allowed is None else [allowed],
+                               learner.config.mask_refused)[0]
+        return Answer(int(np.where(mask, q, -np.inf).argmax()), q.astype(np.float32), policy.version)
 
 
 class Driver:

@@ -27,6 +27,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from mav_explore_mapper.interface import ACTION_TOPIC, LOCKSTEP_QOS, STEP_RESULT_TOPIC
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD
+from mav_explore_rl.shield import bits_mask
 from mav_explore_rl.trainer_node import WEIGHTS_QOS, WEIGHTS_TOPIC
 from mav_explore_ros.names import namespaced
 from mav_explore_ros.runtime import StartupError, declare, spin_node
@@ -86,12 +87,13 @@ class PolicyServerNode(Node):
             answer = self.server.answer_error(PolicyError("give either a submap or an observation, not both"))
         elif len(request.observation):
             answer = self.server.act_on_observation(np.frombuffer(request.observation, dtype=np.uint8),
-                                                    request.last_action, request.collision)
+                                                    request.last_action, request.collision,
+                                                    bits_mask(request.allowed_moves))
         else:
             answer = self.server.act_on_submap(
                 request.actor_id, np.frombuffer(submap.esdf, dtype=np.float32),
                 np.frombuffer(submap.occupancy, dtype=np.uint8), submap.width, submap.height, submap.max_distance,
-                request.last_action, request.collision)
+                request.last_action, request.collision, bits_mask(request.allowed_moves))
         if answer.error:
             self.get_logger().warning(f"get_action of actor {request.actor_id}: {answer.error}",
                                       throttle_duration_sec=5.0)

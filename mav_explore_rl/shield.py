@@ -43,3 +43,9 @@ def allowed_from_output(output, needed_clearance: float, step: float = 0.5) -> n
 def mask_bits(allowed: np.ndarray) -> int:
     """(4,) bool -> an int of 4 bits (move a allowed: bit a set), as the replay memory stores it."""
     return int(np.dot(np.asarray(allowed, dtype=np.int64), 1 << np.arange(4)))
+
+
+def bits_mask(bits: int) -> np.ndarray | None:
+    """The (4,) bool mask of `bits` (mask_bits' inverse); None for 0, which means every move (a caller without
+    a shield)."""
+    return None if bits == 0 else (int(bits) >> np.arange(4)) & 1 == 1

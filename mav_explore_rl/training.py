@@ -111,6 +111,20 @@ def _make_env(world: str, config: EnvConfig) -> MavExploreEnv:
     return MavExploreEnv(world=world, config=config, denoiser=None)
 
 
+def load_checkpoint(folder: Path) -> dict:
+    """The checkpoint.pt of a run folder; ValueError saying why it cannot be used (missing, not a checkpoint)."""
+    path = Path(folder) / "checkpoint.pt"
+    if not path.is_file():
+        raise ValueError(f"'{folder}' holds no checkpoint.pt: it is not a run folder of mav-explore train")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # torch raises many kinds (pickle, zip, EOF) for a file it did not write
+        raise ValueError(f"'{path}' is not a checkpoint that mav-explore train wrote ({type(exc).__name__})") from exc
+    if not isinstance(state, dict) or not {"learner", "run"} <= set(state):
+        raise ValueError(f"'{path}' is not a checkpoint that mav-explore train wrote (no learner and run state)")
+    return state
+
+
 def saved_run_config(saved: dict) -> RunConfig:
     """The RunConfig a checkpoint holds; runs from before the environment's rules were a setting trained under
     the thesis' rules, and their evaluation worlds (a list) are replaced by the current evaluation."""
@@ -140,11 +154,7 @@ class Trainer:
         self.out = Path(out)
         state = None
         if resume is not None:
-            path = Path(resume) / "checkpoint.pt"
-            try:
-                state = torch.load(path, map_location="cpu", weights_only=False)
-            except (OSError, RuntimeError, EOFError) as exc:
-                raise ValueError(f"cannot resume from '{path}': {exc}") from exc
+            state = load_checkpoint(Path(resume))
             learner_config = LearnerConfig(**state["learner"]["config"])
             run = dataclasses.replace(saved_run_config(state["run"]), steps=run.steps, progress=run.progress,
                                       device=run.device, vector=run.vector)

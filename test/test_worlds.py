@@ -50,6 +50,26 @@ def test_rooms_are_connected_floors_with_walls_and_doors():
         assert rooms - 1 >= 6
 
 
+def test_mazes_are_one_connected_tree_of_corridors_and_forests_are_trunks_at_their_density():
+    for seed in range(3):
+        maze = make_world(f"maze:seed={seed}")
+        free = (~maze.occupied).astype(np.uint8)
+        count, _ = cv2.connectedComponents(free, connectivity=4)
+        assert count == 2, f"maze:seed={seed} has {count - 1} separate free regions"
+        # A perfect maze: corridors of 1.6 m (8 cells) whose open space is a tree, so the robot's navigable
+        # region (eroded by the corridor's half width less a cell) has no cycle: Euler number 1.
+        core = passable_for(free.astype(bool), maze.resolution, 1.2).astype(np.uint8)
+        regions, _ = cv2.connectedComponents(core, connectivity=8)
+        contours, hierarchy = cv2.findContours(core, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        holes = int((hierarchy[0][:, 3] >= 0).sum()) if hierarchy is not None else 0
+        assert regions == 2 and holes == 0, f"maze:seed={seed}: {regions - 1} regions, {holes} loops"
+        assert make_world(f"maze:seed={seed}").occupied.tobytes() == maze.occupied.tobytes()
+    forest = make_world("forest:seed=1,trees=15")
+    trunks, _ = cv2.connectedComponents(forest.occupied[1:-1, 1:-1].astype(np.uint8), connectivity=8)
+    assert 0.6 * 180 <= trunks - 1 <= 180  # 15 per 100 m^2 on 40 m x 30 m; touching trunks merge
+    assert 0.01 < forest.occupied[1:-1, 1:-1].mean() < 0.08
+
+
 def passable_for(free: np.ndarray, resolution: float, width_m: float) -> np.ndarray:
     """Free pixels whose disc of radius width_m / 2 is all free (an erosion: independent of the mapper's
     distance field): the centres of a robot that passes anything at least width_m wide."""
@@ -154,6 +174,8 @@ def test_a_map_coarser_than_the_voxels_is_resampled_pixel_for_voxels(tmp_path):
     ("rooms:seed=1,colour=3", "colour"), ("map:", "needs a path"), ("map:/nonexistent/map.yaml", "cannot read"),
     ("rooms:width=-5", "option 'width' must be a positive"), ("primitives:height=0", "option 'height'"),
     ("primitives:width=1e9", "more than the limit of 25,000,000"), ("rooms:seed=-1", "option 'seed'"),
+    ("maze:corridor_width=0", "option 'corridor_width'"), ("maze:width=2", "no room for one corridor"),
+    ("forest:trees=-1", "option 'trees'"), ("forest:min_radius=0.5,max_radius=0.2", "min_radius"),
     ("rooms:door_width=nan", "option 'door_width'"), ("primitives:max_objects=2.5", "max_objects")])
 def test_bad_world_specs_are_refused_clearly(spec, message):
     with pytest.raises(WorldSpecError, match=message):
