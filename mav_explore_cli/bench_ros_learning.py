@@ -98,20 +98,24 @@ def policy_ros(steps: int) -> dict:
 
 
 def ros_training(steps: int) -> dict:
-    """The four-node graph while it learns: env_node (policy:=server, send_transitions:=true, epsilon 0.1) against
-    a mapper_node, trainer_node (LearnerConfig() defaults but learning from 500 steps on, weights every 100
-    updates), policy_server_node. Actors do not wait for the trainer: `ros_train_env_steps_per_s` is what the
-    actor produces (counted from the transitions on the wire), `ros_train_learned_steps_per_s` what the trainer
-    takes in at its train_freq (from the step counts of its weights) over the same time, until it has taken in
-    `steps` more after the warm-up."""
-    from mav_explore_msgs.msg import PolicyWeights, TransitionBatch
+    """The four-node graph while it learns: env_node (policy:=server, send_transitions:=true, epsilon 0.1, the
+    default rate limit max_batches_ahead 4) against a mapper_node, trainer_node (LearnerConfig() defaults but
+    learning from 500 steps on, weights every 100 updates), policy_server_node. `ros_train_env_steps_per_s` is
+    what the actor produces (counted from the transitions on the wire), `ros_train_learned_steps_per_s` what the
+    trainer takes in at its train_freq (from the step counts of its weights) over the same time, until it has
+    taken in `steps` more after the warm-up; the actor waits for the trainer, so both should agree. From the
+    trainer's last TrainerProgress: `ros_train_lost_batches` (with transitions skipped for them) and
+    `ros_train_updates_per_step` over the same span (1 / train_freq when nothing is lost)."""
+    from mav_explore_msgs.msg import PolicyWeights, TrainerProgress, TransitionBatch
 
     from mav_explore_cli.processes import NodeProcess
     from mav_explore_rl.policy import EPISODE_START
-    from mav_explore_rl.trainer_node import TRANSITIONS_QOS, TRANSITIONS_TOPIC, WEIGHTS_QOS, WEIGHTS_TOPIC
+    from mav_explore_rl.trainer_node import (PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_QOS, TRANSITIONS_TOPIC,
+                                             WEIGHTS_QOS, WEIGHTS_TOPIC)
     folder = Path(tempfile.mkdtemp(prefix="mav_explore_bench_"))
     processes = []
     produced, learned = [], []  # (monotonic time, environment steps in the batch / trained so far)
+    progress = []  # (monotonic time, TrainerProgress)
     try:
         with _probe("mav_explore_bench_training") as node:
             node.create_subscription(TransitionBatch, TRANSITIONS_TOPIC, lambda m: produced.append(
@@ -119,6 +123,8 @@ def ros_training(steps: int) -> dict:
                 TRANSITIONS_QOS)
             node.create_subscription(PolicyWeights, WEIGHTS_TOPIC,
                                      lambda m: learned.append((time.monotonic(), int(m.steps))), WEIGHTS_QOS)
+            node.create_subscription(TrainerProgress, PROGRESS_TOPIC,
+                                     lambda m: progress.append((time.monotonic(), m)), PROGRESS_QOS)
             for name, arguments in (("mapper_node", ["-p", "world:=primitives:seed=1"]),
                                     ("trainer_node", ["-p", "learning_starts:=500", "-p", "publish_every:=100"]),
                                     ("policy_server_node", ["-p", "checkpoint:=none"]),
@@ -140,5 +146,10 @@ def ros_training(steps: int) -> dict:
             process.stop(timeout=10.0)
     end = learned[-1]
     actor_steps = sum(count for t, count in produced if origin[0] < t <= end[0])
+    first = next(m for t, m in reversed(progress) if t <= origin[0])
+    last = next(m for t, m in reversed(progress) if t <= end[0])
     return {"ros_train_env_steps_per_s": round(actor_steps / (end[0] - origin[0]), 1),
-            "ros_train_learned_steps_per_s": round((end[1] - origin[1]) / (end[0] - origin[0]), 1)}
+            "ros_train_learned_steps_per_s": round((end[1] - origin[1]) / (end[0] - origin[0]), 1),
+            "ros_train_lost_batches": int(last.lost_batches), "ros_train_skipped_steps": int(last.skipped),
+            "ros_train_updates_per_step": round((last.updates - first.updates) / max(last.steps - first.steps, 1),
+                                                4)}
