@@ -235,13 +235,15 @@ class MoveLattice:
         is reachable. Afterwards `steps` holds the move counts of the nodes searched (-1: not reached).
 
         A goal reachable with the comfortable clearance (COMFORT_M more) is taken first, even when one that
-        only the needed clearance reaches is nearer: most collisions came from moves that kept just the needed
-        clearance. Without goals (every reachable node) only the needed clearance is searched."""
+        only the needed clearance reaches is nearer, then one reachable with half of it more: most collisions
+        came from moves that kept just the needed clearance. Without goals (every reachable node) only the
+        needed clearance is searched."""
         goals = np.ascontiguousarray(goals, dtype=np.bool_)
         if goals.any():
-            found = self._search(goals, self.needed + COMFORT_M, keep_clearance=True)
-            if found is not None:
-                return found
+            for extra in (COMFORT_M, COMFORT_M / 2):
+                found = self._search(goals, self.needed + extra, keep_clearance=True)
+                if found is not None:
+                    return found
         return self._search(goals, self.needed, keep_clearance=False)
 
     def _search(self, goals: np.ndarray, needed: float, keep_clearance: bool) -> tuple[int, int] | None:
