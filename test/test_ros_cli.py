@@ -200,8 +200,10 @@ def test_names_not_on_the_graph_are_refused_with_those_that_are(mapper):
 
 def test_send_goal_prints_feedback_and_the_result(start_node, mapper):
     start_node("explore_node", ["-p", "agent:=frontier"])
-    done = run_all(command("action", "send_goal", "/explore", "mav_explore_msgs/action/Explore",
-                           "{max_steps: 30, global_planner: frontier}"))[0]
+    done, resumed = run_all(command("action", "send_goal", "/explore", "mav_explore_msgs/action/Explore",
+                                    "{max_steps: 30, global_planner: frontier}"),
+                            command("service", "call", "/pause_exploration", "std_srvs/srv/SetBool", "{data: false}"))
+    assert resumed.returncode == 0 and "response:\nsuccess: true\n" in resumed.stdout, resumed.stderr
     assert done.returncode == 0, done.stderr
     assert "Sending goal:\nmax_steps: 30\n" in done.stdout and "Goal accepted with ID: " in done.stdout
     feedback = [yaml.safe_load(part.split("\n\n")[0]) for part in done.stdout.split("Feedback:\n")[1:]]
