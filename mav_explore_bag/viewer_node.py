@@ -118,10 +118,9 @@ class ViewerNode(Node):
         opened, closed, refused = self.server.update(available)
         if opened or closed:
             self.get_logger().debug(f"channels opened: {opened}, closed: {closed}")
-        for name, why in refused.items():
-            if name not in self._skipped:
-                self._skipped.add(name)
-                self.get_logger().warning(f"not serving '{name}': {why}")
+        for name, why in refused.items():  # said once: a refused topic is not offered again
+            self._skipped.add(name)
+            self.get_logger().warning(f"not serving '{name}': {why}")
         watched = self.server.watched()
         for name in [n for n in self._forwarding if n not in watched or n in closed]:
             self.destroy_subscription(self._forwarding.pop(name))

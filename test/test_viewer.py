@@ -291,3 +291,14 @@ def test_the_shipped_layout_shows_the_mission_s_topics_and_real_step_result_fiel
     assert plotted and all(p.startswith("/" + interface.STEP_RESULT_TOPIC + ".") for p in plotted)
     fields = StepResult.get_fields_and_field_types()
     assert {p.split(".", 1)[1] for p in plotted} == {"coverage", "coverage_connected", "collision"} <= set(fields)
+
+
+def test_a_port_already_taken_is_refused_at_start_up(start_node):
+    import socket
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        viewer = start_node("viewer_node", ["-p", f"port:={taken.getsockname()[1]}"], wait=False)
+        assert viewer.proc.wait(timeout=TIMEOUT_S) == 2, viewer.output()
+    assert "parameter 'host' / 'port': cannot listen on 127.0.0.1:" in viewer.output()
+    assert "Address already in use" in viewer.output()
