@@ -166,23 +166,24 @@ class BestPositionPlanner(FrontierPlanner):
             promising[inside] = near_frontier[rows[inside], cols[inside]]
             promising &= records[:, 2] > 0
             order = np.argsort(-records[:, 2], kind="stable")
-            # What the window and the coarse lattice reach (the window alone where it holds the whole lattice):
-            # a past position only the whole lattice reaches is passed over, at a search of the whole map each.
+            # A past position is searched on the window and the coarse lattice (the window alone where it holds the
+            # whole lattice); a search that fails has covered what that lattice reaches, and the positions it did
+            # not reach are passed over: one only the whole lattice reaches would cost a search of the whole map.
             lattices = list(self._lattices(known, position, whole=False))
-            reached = []
-            for lattice in lattices:
-                lattice.search(np.zeros(lattice.shape, dtype=bool))
-                reached.append(lattice.steps >= 0)
+            reached: list[np.ndarray | None] = [None] * len(lattices)
             for k in order[promising[order]]:  # most discoveries first
                 key = (round(records[k, 0], 2), round(records[k, 1], 2))
                 if key in self.used:
                     continue
-                for lattice, reach in zip(lattices, reached):
+                for index, lattice in enumerate(lattices):
                     i, j = lattice.node_at(records[k, :2])
-                    if not (0 <= i < reach.shape[0] and 0 <= j < reach.shape[1]) or not reach[i, j] or \
-                            (i, j) == lattice.start:
+                    if not (0 <= i < lattice.shape[0] and 0 <= j < lattice.shape[1]) or (i, j) == lattice.start or \
+                            (reached[index] is not None and not reached[index][i, j]):
                         continue
                     node = lattice.search_point(records[k, :2])  # the comfortable way when there is one
+                    if node is None:
+                        reached[index] = lattice.steps >= 0
+                        continue
                     self.used.add(key)
                     return Plan(lattice.moves_to(node), lattice.position(node), self.name), ""
         return self._nearest_frontier(known, position)
