@@ -45,7 +45,9 @@ def test_substitutions_namespaces_groups_and_conditions_read_as_ros2_launch_read
           <node pkg="mav_explore" exec="env_node" namespace="uav1"><param name="world" value="$(var world)"/></node>
           <node pkg="mav_explore" exec="explore_node" namespace="/top"/>
         </group>
-        <node pkg="mav_explore" exec="recorder_node" namespace="after"><param name="output" value="$(var world)"/></node>
+        <node pkg="mav_explore" exec="recorder_node" namespace="after">
+          <param name="output" value="$(var world)"/>
+        </node>
     """)
     one = read_launch_file(path, {})
     assert [n.label for n in one] == ["mapper_node", "fleet/uav1/env_node", "top/explore_node", "after/recorder_node"]
