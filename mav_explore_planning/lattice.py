@@ -42,6 +42,7 @@ COMFORT_M = 0.1
 # moves away: no shorter path leaves the window), then a coarse lattice of COARSE_SPACING_M over the whole map on
 # a conservative clearance field (coarse_clearance_field), and the whole lattice only when both fail.
 HALF_WINDOW_M = 10.0
+BLOCKED_AHEAD_M, BLOCKED_SIDE_M = 0.5, 0.2  # what a collided move keeps out around it (see MoveLattice)
 COARSE_SPACING_M = 1.0
 COARSE_BOUND = 0.71 + 2.12 + 0.2 + 0.36  # voxels (see coarse_clearance_field)
 # Clearance is computed only this far beyond what a move needs: no rule compares larger values, so the field
@@ -222,13 +223,24 @@ class MoveLattice:
         self.steps = np.full((int(rows), int(cols)), -1, dtype=np.int32)
         self.entered_by = np.full((int(rows), int(cols)), -1, dtype=np.int8)
         self._blocked = np.zeros((4, int(rows), int(cols)), dtype=np.bool_)
+        # A collided move is kept out with the moves in its direction beside it and along it: retried 0.1 m
+        # aside or a step further on, the same narrow passage collided again and again (willow-full: four
+        # collisions in a row at offsets of 0.1 m).
+        ahead, side = max(1, int(round(BLOCKED_AHEAD_M / spacing))), int(round(BLOCKED_SIDE_M / spacing))
         for x, y, action in blocked_moves:
-            i, j = self.node_at((x, y))
-            if 0 <= i < rows and 0 <= j < cols and np.hypot(*(self.position((i, j)) - (x, y))) < spacing / 2:
-                self._blocked[action, i, j] = True
-                ni, nj = i + STEP_ROWS[action], j + STEP_COLS[action]
-                if 0 <= ni < rows and 0 <= nj < cols:
-                    self._blocked[REVERSE[action], ni, nj] = True
+            i0, j0 = self.node_at((x, y))
+            if np.hypot(*(self.position((i0, j0)) - (x, y))) >= spacing / 2:
+                continue
+            along, across = (STEP_ROWS[action], STEP_COLS[action]), (STEP_COLS[action], STEP_ROWS[action])
+            for k in range(ahead):
+                for lateral in range(-side, side + 1):
+                    i = i0 + k * along[0] + lateral * across[0]
+                    j = j0 + k * along[1] + lateral * across[1]
+                    if 0 <= i < rows and 0 <= j < cols:
+                        self._blocked[action, i, j] = True
+                    ni, nj = i + along[0], j + along[1]
+                    if 0 <= ni < rows and 0 <= nj < cols:
+                        self._blocked[REVERSE[action], ni, nj] = True
 
     def search(self, goals: np.ndarray) -> tuple[int, int] | None:
         """The goal node (a (rows, cols) mask) fewest moves away, other than the robot's own, or None when none

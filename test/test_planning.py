@@ -315,3 +315,18 @@ def test_a_far_frontier_is_reached_on_the_coarse_lattice_safely():
     assert np.allclose(end, plan.goal) and plan.goal[0] >= world.origin[0] + 60.0 - 2.0 - 1.0 - 1e-6
     assert distance_to_occupied(known, points).min() >= RADIUS - RES / 4 - 1e-6
     assert sum(m.length for m in plan.moves) <= 1.3 * steps * 0.1
+
+
+def test_a_collided_move_keeps_out_the_moves_beside_and_along_it():
+    """Retried 0.1 m aside or a step further on, a narrow passage that collided collided again (willow-full)."""
+    known = np.full((30, 30), FREE, dtype=np.uint8)
+    known[[0, -1], :] = known[:, [0, -1]] = OCCUPIED
+    planner, start, goal = FrontierPlanner(RADIUS), np.array([3.0, 3.0]), (3.0, 5.0)
+    planner.collided(start, 0)  # up
+    plan = planner.plan_to(KnownMap(known, (0.0, 0.0), RES), start, goal, "test")
+    position = start
+    for move in plan.moves:
+        if move.action == 0:  # no move up starts within 0.2 m beside the collided one or along its 0.5 m
+            assert not (abs(position[0] - 3.0) <= 0.2 + 1e-9 and 3.0 - 1e-9 <= position[1] < 3.5 - 1e-9)
+        position = position + ACTION_DIRECTIONS[move.action] * move.length
+    assert np.hypot(*(position - goal)) <= 0.05 + 1e-9
