@@ -2,7 +2,8 @@
 constant as the explored map grows, where classic frontier planning grows with it. On explored maps of
 50 m x 50 m, 100 m x 40 m and 400 m x 400 m (a primitives world of the default density, known everywhere but a
 2 m unknown band along its right edge, the robot at its centre): the DQN's decision (submap, preprocessing,
-greedy network), the frontier planner and the best-position planner (with 1,000 past positions), in ms."""
+greedy network), the frontier planner and the best-position planner (with 1,000 past positions), in ms, the
+planners also in CPU ms of this process (`*_cpu_ms`)."""
 from __future__ import annotations
 
 import time
@@ -32,13 +33,16 @@ def _explored(width: int, height: int):
     return world, mapper, known, np.array([(c + 0.5) * world.resolution, (r + 0.5) * world.resolution])
 
 
-def _median_ms(function, repeats: int) -> float:
-    times = []
+def _median_ms(function, repeats: int) -> tuple[float, float]:
+    """(median wall-clock ms, median CPU ms of this process): on a machine shared with other jobs the CPU time
+    is what the code costs, the wall clock what it waited too."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         function()
-        times.append((time.perf_counter() - start) * 1e3)
-    return round(float(np.median(times)), 3)
+        wall.append((time.perf_counter() - start) * 1e3)
+        cpu.append((time.process_time() - start_cpu) * 1e3)
+    return round(float(np.median(wall)), 3), round(float(np.median(cpu)), 3)
 
 
 def planning(steps: int) -> dict:
@@ -49,7 +53,8 @@ def planning(steps: int) -> dict:
     server = PolicyServer()
     server.accept(load_policy(DEFAULT_MODEL))
     clearance = MapperConfig().robot_radius
-    out = {"dqn_decision_ms": {}, "frontier_planner_ms": {}, "best_position_planner_ms": {}}
+    out = {"dqn_decision_ms": {}, "frontier_planner_ms": {}, "best_position_planner_ms": {},
+           "frontier_planner_cpu_ms": {}, "best_position_planner_cpu_ms": {}}
     for name, (width, height) in SIZES.items():
         world, mapper, known, position = _explored(width, height)
         output = mapper.reset(seed=0, spawn=tuple(position))
@@ -60,15 +65,15 @@ def planning(steps: int) -> dict:
             esdf, occupancy, _ = mapper.map.submap(here)
             server.act(np.tile(observation_frame(esdf, occupancy, output.max_distance), (4, 1, 1)), 0, False)
         decide()
-        out["dqn_decision_ms"][name] = _median_ms(decide, max(20, steps))
+        out["dqn_decision_ms"][name] = _median_ms(decide, max(20, steps))[0]
         known_map = KnownMap(known, world.origin, world.resolution)
         rng = np.random.default_rng(0)
         cells = mapper.truth.spawn_cells[rng.integers(len(mapper.truth.spawn_cells), size=1000)]
         history = [((c + 0.5) * world.resolution, (r + 0.5) * world.resolution, int(rng.integers(1, 500)))
                    for r, c in cells]
         repeats = max(3, steps // 20)
-        out["frontier_planner_ms"][name] = _median_ms(lambda: FrontierPlanner(clearance).plan(known_map, position),
-                                                      repeats)
-        out["best_position_planner_ms"][name] = _median_ms(
+        out["frontier_planner_ms"][name], out["frontier_planner_cpu_ms"][name] = _median_ms(
+            lambda: FrontierPlanner(clearance).plan(known_map, position), repeats)
+        out["best_position_planner_ms"][name], out["best_position_planner_cpu_ms"][name] = _median_ms(
             lambda: BestPositionPlanner(clearance).plan(known_map, position, history), repeats)
     return out
