@@ -41,7 +41,7 @@ $(VENV)/.msgs-stamp: $(VENV)/.deps-stamp $(MSG_SOURCES)
 	cmake --install $(BUILD) > /dev/null
 	touch $@
 
-PACKAGE_SOURCES := setup.py setup.cfg package.xml $(wildcard config/*.yaml) \
+PACKAGE_SOURCES := setup.py setup.cfg package.xml $(wildcard config/*.yaml) $(wildcard config/*.json) $(wildcard launch/*.xml) \
                    $(shell find mav_explore_ros mav_explore_mapper mav_explore_rl mav_explore_planning mav_explore_bag mav_explore_cli -name '*.py') \
                    $(wildcard mav_explore_rl/models/*.pt) $(wildcard mav_explore_rl/models/*.json)
 
