@@ -17,6 +17,13 @@ voxel thicker than they are on each side, and the mapper checks radius + margin 
 the move collides and is blacklisted. Unknown voxels do not count as obstacles for the clearance: right after a
 scan the robot's own surroundings are mostly unknown (the camera looks ahead), and a planner that fears them
 cannot leave its start; what an unknown voxel hid shows as a collision too.
+
+Those allowances are the fallback: a search takes a goal that a way with COMFORT_M more clearance reaches first,
+then one with half of it more, and keeps just the needed clearance only where nothing else reaches a goal (most
+collisions were moves that kept no more). A collided move keeps out the moves beside and along it.
+
+Large maps: a search covers the window within HALF_WINDOW_M of the robot, then a coarse lattice over the whole
+map, then the whole lattice (planners.FrontierPlanner chooses); each computes its clearance only around its nodes.
 """
 from __future__ import annotations
 
