@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from mav_explore_planning.evaluation import SHARED_MAPS
-
-DEFAULT_MAP = SHARED_MAPS / "navigation_tutorials" / "willow-full.yaml"
+# The shared maps beside the checkout, as mav_explore_planning.evaluation.SHARED_MAPS finds them (not imported
+# here: the planning stack would slow every `mav-explore` command's start).
+DEFAULT_MAP = (Path.cwd().parent / "shared" / "maps").resolve() / "navigation_tutorials" / "willow-full.yaml"
 
 
 def add_parser(commands) -> None:

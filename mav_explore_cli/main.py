@@ -2,17 +2,25 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
+
+# Each subcommand and the module that defines it. Only the module of the command given is imported (some pull
+# in torch, numba or rclpy, seconds on a loaded machine); `mav-explore --help` imports them all.
+COMMAND_MODULES = {"bag": "bag", "bench": "bench", "compare": "compare", "demo": "demo", "evaluate": "evaluate",
+                   "launch": "launch", "ros": "ros", "train": "train", "learning-curve": "train",
+                   "train-autoencoder": "train_autoencoder"}
 
 
 def main(argv: list[str] | None = None) -> int:
     from mav_explore_ros.runtime import use_own_prefix
     use_own_prefix()
+    argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog="mav-explore", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
-    from mav_explore_cli import bag, bench, compare, demo, evaluate, launch, ros, train, train_autoencoder
-    for command in (bag, bench, compare, demo, evaluate, launch, ros, train, train_autoencoder):
-        command.add_parser(commands)
+    chosen = [COMMAND_MODULES[argv[0]]] if argv and argv[0] in COMMAND_MODULES else COMMAND_MODULES.values()
+    for module in dict.fromkeys(chosen):
+        importlib.import_module(f"mav_explore_cli.{module}").add_parser(commands)
     args = parser.parse_args(argv)
     return int(args.run(args) or 0)
 

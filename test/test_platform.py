@@ -68,7 +68,7 @@ CONFIG_CHANGES = {"env_node": {"seed": 7, "timeout": 12.5}, "mapper_node": {"see
                   "trainer_node": {"publish_every": 50, "seed": 3},
                   "policy_server_node": {"wall_threshold": 200.0, "torch_threads": 2},
                   "explore_node": {"max_steps": 1234, "agent": "frontier"},
-                  "sim_robot_node": {"speed": 3.0, "seed": 2}}
+                  "sim_robot_node": {"speed": 3.0, "seed": 2}, "viewer_node": {"port": 0, "discovery_period": 0.2}}
 
 
 def call_service(ros, kind, name: str, requests: list, what: str, timeout: float = 60.0) -> list:

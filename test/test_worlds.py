@@ -38,12 +38,15 @@ def test_primitives_follow_the_thesis_box_and_are_seeded():
     assert small.shape == (50, 100)
 
 
+def free_regions(world: World) -> int:
+    """How many 4-connected regions the world's free cells make."""
+    return cv2.connectedComponents((~world.occupied).astype(np.uint8), connectivity=4)[0] - 1
+
+
 def test_rooms_are_connected_floors_with_walls_and_doors():
     for seed in range(5):
         world = make_world(f"rooms:seed={seed}")
-        free = (~world.occupied).astype(np.uint8)
-        count, _ = cv2.connectedComponents(free, connectivity=4)
-        assert count == 2, f"rooms:seed={seed} has {count - 1} separate free regions"
+        assert free_regions(world) == 1, f"rooms:seed={seed} has {free_regions(world)} separate free regions"
         # Closing the doors (one cell wider walls) must split the floor into many rooms.
         closed = cv2.dilate(world.occupied.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=3)
         rooms, _ = cv2.connectedComponents(1 - closed, connectivity=4)
@@ -53,14 +56,12 @@ def test_rooms_are_connected_floors_with_walls_and_doors():
 def test_mazes_are_one_connected_tree_of_corridors_and_forests_are_trunks_at_their_density():
     for seed in range(3):
         maze = make_world(f"maze:seed={seed}")
-        free = (~maze.occupied).astype(np.uint8)
-        count, _ = cv2.connectedComponents(free, connectivity=4)
-        assert count == 2, f"maze:seed={seed} has {count - 1} separate free regions"
+        assert free_regions(maze) == 1, f"maze:seed={seed} has {free_regions(maze)} separate free regions"
         # A perfect maze: corridors of 1.6 m (8 cells) whose open space is a tree, so the robot's navigable
         # region (eroded by the corridor's half width less a cell) has no cycle: Euler number 1.
-        core = passable_for(free.astype(bool), maze.resolution, 1.2).astype(np.uint8)
+        core = passable_for(~maze.occupied, maze.resolution, 1.2).astype(np.uint8)
         regions, _ = cv2.connectedComponents(core, connectivity=8)
-        contours, hierarchy = cv2.findContours(core, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        _, hierarchy = cv2.findContours(core, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
         holes = int((hierarchy[0][:, 3] >= 0).sum()) if hierarchy is not None else 0
         assert regions == 2 and holes == 0, f"maze:seed={seed}: {regions - 1} regions, {holes} loops"
         assert make_world(f"maze:seed={seed}").occupied.tobytes() == maze.occupied.tobytes()
