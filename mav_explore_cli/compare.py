@@ -26,6 +26,9 @@ def add_parser(commands) -> None:
     parser.add_argument("--rules", choices=("default", "thesis"), default="default",
                         help="the rules random and the teacher are scored under, and every run whose folder does "
                              "not say (default: default)")
+    parser.add_argument("--same-rules", action="store_true",
+                        help="score every run under --rules, not under its own (a thesis-rules model with the "
+                             "shield, say)")
     parser.add_argument("--no-baselines", action="store_true", help="skip random and the frontier teacher")
     parser.add_argument("--out", type=Path, required=True, help="the JSON; the chart is written beside it (.png)")
     parser.set_defaults(run=run)
@@ -66,7 +69,7 @@ def run(args) -> int:
         for entry in args.runs:
             label, _, folder = entry.rpartition("=") if "=" in entry else (Path(entry).name, "", entry)
             factory, rules = _policy(Path(folder))
-            policies[label] = (factory, rules or args.rules)
+            policies[label] = (factory, args.rules if args.same_rules or rules is None else rules)
     except (ValueError, OSError, KeyError) as exc:  # PolicyError is a ValueError
         print(f"mav-explore compare: {exc}")
         return 2
