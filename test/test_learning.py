@@ -177,3 +177,21 @@ def test_train_algos_write_the_same_evaluation_schema(algo, tmp_path):
     assert set(entry["summary"]) == {"all", "rooms"}
     assert set(entry["summary"]["rooms"]) == {"episodes", "mean", "low", "high", "collisions_per_100_steps"}
     assert (out / ("model.zip" if algo.startswith("sb3") else "model.pt")).is_file()
+
+
+def test_the_mission_s_dqn_agent_never_flies_a_move_the_shield_masks():
+    from mav_explore_mapper.simulation import SimulatedMapper
+    from mav_explore_mapper.worlds import make_world
+    from mav_explore_planning.agents import DQNAgent
+    from mav_explore_rl.policy import load_policy, weights_bytes
+    agent = DQNAgent(load_policy(weights_bytes(DQNLearner(DEFAULT, seed=4))))
+    mapper = SimulatedMapper()
+    output, move, masked = mapper.reset(4, make_world("rooms:seed=4")), None, 0
+    for _ in range(150):
+        agent.observe(output, move)
+        move = agent.act(None, output.pose[:2])
+        allowed = allowed_from_output(output, 0.3)
+        assert allowed[move.action] or not allowed.any()
+        masked += int((~allowed).sum())
+        output = mapper.step(move.action)
+    assert masked > 0, "the episode must have met walls for the test to mean anything"
