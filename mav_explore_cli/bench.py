@@ -197,16 +197,18 @@ def learner(steps: int) -> dict:
 
 
 def training(steps: int) -> dict:
-    """`mav-explore train --preset thesis` (train frequency 10, batch 32), learning included, 2 environments."""
+    """`mav-explore train --preset thesis` (train frequency 10, batch 32), learning included, 2 environments, with
+    the chosen input (the two views) and the default rules (the shield)."""
     import tempfile
 
     from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path
     config = load_learner_config(preset_path("thesis"), buffer_size=max(10_000, steps), learning_starts=1_000,
-                                 total_steps=steps + 1_000)
+                                 total_steps=steps + 1_000, centre=True)
     folder = Path(tempfile.mkdtemp(prefix="mav_explore_bench_train_"))
-    warm = Trainer(config, RunConfig(steps=1_000, envs=2, eval_every=0, checkpoint_every=0, progress=False), folder)
+    warm = Trainer(config, RunConfig(steps=1_000, envs=2, eval_every=0, eval_worlds=0, checkpoint_every=0,
+                                     progress=False), folder)
     warm.run()  # the replay holds learning_starts steps: what follows is learning throughout
-    timed = Trainer(config, RunConfig(steps=1_000 + steps, envs=2, eval_every=0, checkpoint_every=0,
+    timed = Trainer(config, RunConfig(steps=1_000 + steps, envs=2, eval_every=0, eval_worlds=0, checkpoint_every=0,
                                       progress=False), folder, resume=folder)
     timed.replay = warm.replay
     updates = timed.learner.updates

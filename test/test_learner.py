@@ -172,7 +172,8 @@ def test_mav_explore_train_stops_on_sigterm_with_a_checkpoint_and_resumes_from_i
 
     from conftest import ros2_run_path
     command = [ros2_run_path("mav-explore"), "train", "--steps", "1000000", "--envs", "1", "--world", "rooms:seed=1",
-               "--eval-every", "0", "--checkpoint-every", "0", "--buffer-size", "2000", "--out", str(tmp_path / "run")]
+               "--eval-every", "0", "--eval-worlds", "0", "--checkpoint-every", "0", "--buffer-size", "2000",
+               "--out", str(tmp_path / "run")]
     run = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
