@@ -128,6 +128,6 @@ def draw(folder: Path, result: dict, worlds: dict, paths: list) -> None:
     for entry, (path, known) in zip(result["episodes"], paths):
         file = _file(f"{world_name(entry['world'])}_{name}_{entry['seed']}")
         plots.trajectory_plot(worlds[entry["world"]], known.grid, known.origin, known.resolution, np.array(path),
-                              folder / f"trajectory_{file}.png",
+                              folder / f"trajectory_{file}.png", segments=entry["planned_segments"],
                               title=f"{name} on {world_name(entry['world'])}: coverage {entry['final_coverage']:.2f} "
                                     f"after {entry['steps']} steps ({entry['end_reason']})")

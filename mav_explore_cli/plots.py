@@ -43,10 +43,15 @@ FREE_COLOUR, OCCUPIED_COLOUR, UNKNOWN_GREY, UNSEEN_WALL_GREY = (1.0, 1.0, 1.0), 
 PATH_COLOUR, START_COLOUR, END_COLOUR = "tab:red", "tab:green", "tab:blue"
 
 
+PLAN_COLOURS = {"best-position": "tab:purple", "frontier": "tab:orange", "home": "tab:cyan"}
+
+
 def trajectory_plot(truth: World | None, known: np.ndarray, origin: tuple[float, float], resolution: float,
-                    trajectory: np.ndarray, path: Path, title: str = "Trajectory") -> Path:
+                    trajectory: np.ndarray, path: Path, title: str = "Trajectory",
+                    segments: list | None = None) -> Path:
     """The known map over the true world (at the world's own resolution) and the path, with a legend of every
-    colour beside the map (where it hides nothing)."""
+    colour beside the map (where it hides nothing). `segments`: (first step, last step, plan kind) of the steps
+    flown from a global plan (MissionResult.planned_segments), drawn over the path in the plan's colour."""
     from matplotlib.patches import Patch
     rows, cols = known.shape
     fig, ax = plt.subplots(figsize=(10, 8 * rows / max(cols, 1) + 0.6), layout="constrained")
@@ -60,7 +65,13 @@ def trajectory_plot(truth: World | None, known: np.ndarray, origin: tuple[float,
     image[known == FREE] = (*FREE_COLOUR, 1.0)
     image[known == OCCUPIED] = (*OCCUPIED_COLOUR, 1.0)
     ax.imshow(image, origin="lower", extent=_extent(known.shape, origin, resolution), interpolation="nearest")
-    ax.plot(trajectory[:, 0], trajectory[:, 1], color=PATH_COLOUR, linewidth=1.0, label="path")
+    ax.plot(trajectory[:, 0], trajectory[:, 1], color=PATH_COLOUR, linewidth=1.0,
+            label="path (local agent)" if segments else "path")
+    drawn = set()
+    for first, last, kind in segments or ():
+        ax.plot(trajectory[first - 1:last + 1, 0], trajectory[first - 1:last + 1, 1], linewidth=1.6,
+                color=PLAN_COLOURS.get(kind, "tab:brown"), label=None if kind in drawn else f"{kind} plan")
+        drawn.add(kind)
     ax.plot(*trajectory[0, :2], "o", color=START_COLOUR, label="start")
     ax.plot(*trajectory[-1, :2], "s", color=END_COLOUR, label="end")
     cells = [Patch(facecolor=FREE_COLOUR, edgecolor="black", linewidth=0.5, label="free (known)"),

@@ -128,7 +128,8 @@ def run_episode(world: World, agent_name: str, planner_name: str, seed: int, mis
              "decision_ms_p50": round(float(np.median(result.decision_ms)), 3) if result.decision_ms else None,
              # the frontier agent plans now and then and follows its plan in between: its mean tells its cost
              "decision_ms_mean": round(float(np.mean(result.decision_ms)), 3) if result.decision_ms else None,
-             "steps": result.steps, "end_reason": result.end_reason}
+             "steps": result.steps, "end_reason": result.end_reason,
+             "planned_segments": [list(segment) for segment in result.planned_segments()]}
     entry["largest_unobserved_m2"] = round(largest_unobserved_m2(mapper), 2)
     entry["premature_end"] = result.end_reason == NO_REACHABLE_FRONTIER and \
         entry["largest_unobserved_m2"] >= PREMATURE_M2

@@ -57,6 +57,19 @@ class MissionResult:
     collisions: int = 0
     planner_calls: int = 0  # of the global planner and of an agent that plans
     end_reason: str = ""
+    sources: list[str] = field(default_factory=list)  # each step's: "local", or the kind of the plan it flew
+
+    def planned_segments(self) -> list[tuple[int, int, str]]:
+        """(first step, last step, plan kind) of every run of steps flown from a global plan (steps from 1)."""
+        segments: list[tuple[int, int, str]] = []
+        for step, source in enumerate(self.sources, start=1):
+            if source == "local":
+                continue
+            if segments and segments[-1][1] == step - 1 and segments[-1][2] == source:
+                segments[-1] = (segments[-1][0], step, source)
+            else:
+                segments.append((step, step, source))
+        return segments
 
     @property
     def steps(self) -> int:
@@ -165,6 +178,7 @@ class Mission:
             self._plan_globally()
             if self.done:
                 return
+        source = "local" if self.plan is None else self.plan.kind
         if self.plan is not None:
             move = self.plan.moves.pop(0)
         else:
@@ -176,6 +190,7 @@ class Mission:
                 self._end(self.agent.stopped or NO_REACHABLE_FRONTIER)
                 return
         output = self.io.step(move.action, move.length)
+        self.result.sources.append(source)
         self._record(move, output)
         if self.plan is not None:
             self._follow_up(move, output)

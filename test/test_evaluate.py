@@ -146,3 +146,19 @@ def test_a_world_that_cannot_be_loaded_fails_before_any_episode(tmp_path):
     truncated.write_bytes(b"PK\x03\x04 not a whole checkpoint")
     run = evaluate("--agent", "dqn", "--model", truncated, "--worlds", "rooms:seed=3", "--json", tmp_path / "o.json")
     assert run.returncode == 2 and str(truncated) in run.stdout
+
+
+def test_the_steps_flown_from_a_global_plan_are_recorded_and_drawn_in_their_own_colour(tmp_path):
+    from mav_explore_cli import plots
+    from mav_explore_planning import evaluation
+    from mav_explore_planning.mission import MissionConfig, MissionResult
+    result = MissionResult(sources=["local", "best-position", "best-position", "local", "frontier", "home"])
+    assert result.planned_segments() == [(2, 3, "best-position"), (5, 5, "frontier"), (6, 6, "home")]
+    world = make_world("rooms:seed=3")
+    entry, path, known = evaluation.run_episode(world, "random", "best-position", 0, MissionConfig(max_steps=300))
+    segments = entry["planned_segments"]
+    assert segments and all(1 <= first <= last <= entry["steps"] for first, last, _ in segments)
+    assert {kind for _, _, kind in segments} <= {"best-position", "frontier", "home"}
+    picture = plots.trajectory_plot(world, known.grid, known.origin, known.resolution, np.array(path),
+                                    tmp_path / "t.png", segments=segments)
+    assert picture.read_bytes()[:4] == b"\x89PNG"
