@@ -217,18 +217,8 @@ def training(steps: int) -> dict:
             "train_updates_per_s": round((timed.learner.updates - updates) / summary["wall_s"], 1)}
 
 
-def _imported(module: str, name: str):
-    """A benchmark of another module, imported when it runs: `mav-explore --help` stays quick (the planning
-    bench alone pulls in numba and the whole planning stack)."""
-    def run(steps: int) -> dict:
-        import importlib
-        return getattr(importlib.import_module(module), name)(steps)
-    return run
-
-
-planning = _imported("mav_explore_cli.bench_planning", "planning")  # decisions and plans against map size
-policy_ros = _imported("mav_explore_cli.bench_ros_learning", "policy_ros")  # the learner's ROS graph
-ros_training = _imported("mav_explore_cli.bench_ros_learning", "ros_training")
+from mav_explore_cli.bench_planning import planning  # noqa: E402  (decisions and plans against map size)
+from mav_explore_cli.bench_ros_learning import policy_ros, ros_training  # noqa: E402  (the learner's ROS graph)
 
 BENCHMARKS = {"mapper_core": (mapper_core, 5000), "mapper_scaling": (mapper_scaling, 3000),
               "ros_lockstep": (ros_lockstep, 3000), "env_local": (env_local, 5000),
