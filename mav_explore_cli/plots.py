@@ -80,7 +80,8 @@ def trajectory_plot(truth: World | None, known: np.ndarray, origin: tuple[float,
     cells += [Patch(facecolor=grey, label="unknown: free in the world"),
               Patch(facecolor=str(UNSEEN_WALL_GREY), label="unknown: wall in the world")] if truth is not None \
         else [Patch(facecolor=grey, label="unknown")]
-    ax.set(xlabel="x [m]", ylabel="y [m]", title=title)
+    ax.set(xlabel="x [m]", ylabel="y [m]")
+    ax.set_title(title, wrap=True, fontsize="medium")  # a long title wraps instead of running off the figure
     fig.legend(handles=cells + ax.get_legend_handles_labels()[0], loc="outside right center")  # clear of the title
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -35,9 +35,11 @@ INTERRUPTED = 130  # the shell's code for a command ended by Ctrl-C
 class NotOnGraph(LookupError):
     """A name the graph does not have; the message lists those it has."""
 
-    def __init__(self, kind: str, name: str, present):
+    def __init__(self, kind: str, name: str, present, owner: str = ""):
+        """`owner`: whose names these are (a node's parameters), said after the kind."""
         listed = "\n  ".join(sorted(present)) or "(none)"
-        super().__init__(f"{kind} '{name}' is not on the graph; the {kind}s that are:\n  {listed}")
+        of = f" of {owner}" if owner else ""
+        super().__init__(f"{kind} '{name}'{of} is not on the graph; the {kind}s{of} that are:\n  {listed}")
 
 
 def absolute(name: str) -> str:
@@ -338,7 +340,7 @@ def param_get(args, node) -> int:
     name, client = _parameter_client(node, args.node_name, args.timeout)
     values = _answer(node, client.get_parameters([args.parameter_name])).values
     if not values or values[0].type == ParameterType.PARAMETER_NOT_SET:  # none for an undeclared parameter
-        raise NotOnGraph(f"parameter of {name}", args.parameter_name, _parameter_names(node, client))
+        raise NotOnGraph("parameter", args.parameter_name, _parameter_names(node, client), owner=name)
     value = values[0]
     kind = {ParameterType.PARAMETER_BOOL: "Boolean", ParameterType.PARAMETER_INTEGER: "Integer",
             ParameterType.PARAMETER_DOUBLE: "Double", ParameterType.PARAMETER_STRING: "String"}.get(value.type, "")
@@ -352,7 +354,7 @@ def param_set(args, node) -> int:
     from rclpy.parameter import get_parameter_value
     name, client = _parameter_client(node, args.node_name, args.timeout)
     if args.parameter_name not in _parameter_names(node, client):
-        raise NotOnGraph(f"parameter of {name}", args.parameter_name, _parameter_names(node, client))
+        raise NotOnGraph("parameter", args.parameter_name, _parameter_names(node, client), owner=name)
     parameter = ParameterMsg(name=args.parameter_name, value=get_parameter_value(args.value))
     result = _answer(node, client.set_parameters([parameter])).results[0]
     if not result.successful:

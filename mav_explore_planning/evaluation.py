@@ -39,6 +39,13 @@ def load_worlds(specs: list[str], resolution: float) -> dict[str, World]:
     return {spec: make_world(spec, resolution) for spec in specs}
 
 
+def warm_up() -> None:
+    """A few steps of a frontier mission on a small rooms world: numba compiles the mapper's and the planners'
+    kernels into its cache (make setup runs this), so that a node's first start is not 10-30 s of compiling
+    (explore_node's start_on_launch gave up on a mapper still compiling on a fresh clone)."""
+    run_episode(make_world("rooms:seed=0,width=12,height=8"), "frontier", "frontier", 0, MissionConfig(max_steps=5))
+
+
 def steps_to(coverage: list[float], level: float) -> int | None:
     reached = np.nonzero(np.asarray(coverage) >= level)[0]
     return int(reached[0]) if reached.size else None

@@ -189,7 +189,7 @@ def test_names_not_on_the_graph_are_refused_with_those_that_are(mapper):
     assert "topic '/stp_result' is not on the graph; the topics that are:" in topic.stderr
     assert "\n  /step_result\n" in topic.stderr
     assert "node '/maper_node' is not on the graph" in node.stderr and "\n  /mapper_node" in node.stderr
-    assert "parameter of /mapper_node 'wrld' is not on the graph" in parameter.stderr
+    assert "parameter 'wrld' of /mapper_node is not on the graph; the parameters of /mapper_node that are" in parameter.stderr
     assert "\n  world" in parameter.stderr
     assert "service '/rest' is not on the graph" in service.stderr and "\n  /reset" in service.stderr
     assert "/mapper_node/get_parameters" not in service.stderr  # every node's parameter services are left out
