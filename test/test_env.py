@@ -267,10 +267,13 @@ def test_impossible_environment_settings_are_refused_by_name():
 
 def test_a_mapper_killed_mid_episode_is_a_clear_error_and_reset_works_once_it_is_back(start_node, ros, tmp_path):
     first = start_node("mapper_node")
-    env = MavExploreEnv(transport="ros", world="rooms:seed=2", timeout=3.0)
+    # The first reset may wait for discovery and the world's ground truth on a loaded machine; only the wait for
+    # the killed mapper's answer is kept short.
+    env = MavExploreEnv(transport="ros", world="rooms:seed=2", timeout=30.0)
     try:
         env.reset(seed=1)
         env.step(UP)
+        env.transport.client.timeout = 3.0
         first.proc.send_signal(signal.SIGKILL)
         first.proc.wait()
         with pytest.raises(MapperUnavailable, match="step_result"):
