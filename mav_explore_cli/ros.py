@@ -295,10 +295,14 @@ def topic_info(args, node) -> int:
     return 0
 
 
-def node_list(args, node) -> int:
-    spin_until(node, lambda: False, args.spin_time)
-    print("\n".join(node_names(node)))
-    return 0
+def name_list(listing):
+    """The `list` verb of nodes, services or actions: the names `listing(node)` gives once the graph was looked
+    at for --spin-time seconds, sorted, one a line."""
+    def run(args, node) -> int:
+        spin_until(node, lambda: False, args.spin_time)
+        print("\n".join(sorted(listing(node))))
+        return 0
+    return run
 
 
 def _parameter_client(node, node_name: str, timeout: float):
@@ -364,12 +368,6 @@ def param_set(args, node) -> int:
     return 0
 
 
-def service_list(args, node) -> int:
-    spin_until(node, lambda: False, args.spin_time)
-    print("\n".join(sorted(service_types(node))))
-    return 0
-
-
 def service_call(args, node) -> int:
     name = absolute(args.service_name)
     type_name = check_type("service", name, args.service_type,
@@ -381,12 +379,6 @@ def service_call(args, node) -> int:
     print(f"requester: making request:\n{dump(to_plain(request))}\n")
     response = _answer(node, client.call_async(request))
     print(f"response:\n{dump(to_plain(response, args.truncate_length))}")
-    return 0
-
-
-def action_list(args, node) -> int:
-    spin_until(node, lambda: False, args.spin_time)
-    print("\n".join(sorted(action_types(node))))
     return 0
 
 
@@ -461,7 +453,7 @@ def add_parser(commands) -> None:
     sub.add_argument("-v", "--verbose", action="store_true", help="each endpoint's node and QoS")
 
     node = groups.add_parser("node", help="nodes").add_subparsers(dest="verb", required=True)
-    verb(node, "list", node_list, "the nodes on the graph")
+    verb(node, "list", name_list(node_names), "the nodes on the graph")
 
     param = groups.add_parser("param", help="parameters").add_subparsers(dest="verb", required=True)
     sub = verb(param, "list", param_list, "the parameters of a node (or of every node)")
@@ -475,7 +467,7 @@ def add_parser(commands) -> None:
     sub.add_argument("value")
 
     service = groups.add_parser("service", help="services").add_subparsers(dest="verb", required=True)
-    verb(service, "list", service_list, "the services on the graph (without the parameter services)")
+    verb(service, "list", name_list(service_types), "the services on the graph (without the parameter services)")
     sub = verb(service, "call", service_call, "call a service once and print the response")
     sub.add_argument("service_name")
     sub.add_argument("service_type")
@@ -483,7 +475,7 @@ def add_parser(commands) -> None:
     sub.add_argument("--truncate-length", type=int, default=TRUNCATE_LENGTH, help="array elements printed")
 
     action = groups.add_parser("action", help="actions").add_subparsers(dest="verb", required=True)
-    verb(action, "list", action_list, "the actions on the graph")
+    verb(action, "list", name_list(action_types), "the actions on the graph")
     sub = verb(action, "send_goal", action_send_goal, "send a goal, print its feedback and result; Ctrl-C cancels it",
                aliases=("send-goal",))
     sub.add_argument("action_name")

@@ -123,10 +123,15 @@ def test_rates_are_reported_as_ros2_topic_hz_does():
 
 def test_topics_nodes_and_parameters_as_ros2_shows_them(start_node, ros, mapper):
     start_node("explore_node", ["-p", "agent:=frontier"])
-    listed, nodes, info, world, explore_parameters, read_only = run_all(
+    listed, nodes, info, world, explore_parameters, read_only, services, actions = run_all(
         command("topic", "list", "-t", "--spin-time", "5"), command("node", "list", "--spin-time", "5"),
         command("topic", "info", "/step_result", "-v"), command("param", "get", "/mapper_node", "world"),
-        command("param", "list", "explore_node"), command("param", "set", "/mapper_node", "mode", "live"))
+        command("param", "list", "explore_node"), command("param", "set", "/mapper_node", "mode", "live"),
+        command("service", "list", "--spin-time", "5"), command("action", "list", "--spin-time", "5"))
+    assert services.returncode == 0 and "/reset" in services.stdout.split(), services.stderr
+    assert services.stdout.split() == sorted(services.stdout.split())
+    assert "/mapper_node/get_parameters" not in services.stdout and "/_action/" not in services.stdout
+    assert actions.returncode == 0 and actions.stdout.split() == ["/explore"], actions.stderr
     assert listed.returncode == 0, listed.stderr
     assert "/step_result [mav_explore_msgs/msg/StepResult]" in listed.stdout.splitlines()
     assert {"/map [nav_msgs/msg/OccupancyGrid]", "/exploration_path [nav_msgs/msg/Path]"} <= set(
