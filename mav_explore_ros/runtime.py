@@ -131,23 +131,23 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
     building = [True]
 
     def on_signal(*_) -> None:
-        if not _stop.is_set():
-            # faulthandler's watchdog is a C thread of its own: it ends the process whatever the interpreter or
-            # DDS is doing (stuck in a wait, a callback or a thread that never ends), printing every stack first.
-            faulthandler.dump_traceback_later(EXIT_LIMIT_S, exit=True)
+        if _stop.is_set():
+            # A second Ctrl-C: the first one's exit is under way (and bounded by the watchdog). Raising here would
+            # interrupt its clean-up (rclpy's shutdown, a destructor) with a traceback and another exit code.
+            return
+        # faulthandler's watchdog is a C thread of its own: it ends the process whatever the interpreter or DDS is
+        # doing (stuck in a wait, a callback or a thread that never ends), printing every stack first.
+        faulthandler.dump_traceback_later(EXIT_LIMIT_S, exit=True)
         _stop.set()
         if building[0] and not drain_s:
             raise KeyboardInterrupt  # a slow constructor is not waited for (exits within 3 s of a signal)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)  # before rclpy.init: rclpy's handlers (a shutdown) call it after theirs
     use_own_prefix()
+    node = None
     try:
         _init_ros(sys.argv if args is None else args,
                   SignalHandlerOptions.NO if own_signals else SignalHandlerOptions.ALL)
-    except StartupError as exc:
-        return _refused(exc)
-    node = None
-    try:
         node = factory()
         refuse_undeclared_parameters(node)
         building[0] = False

@@ -280,6 +280,28 @@ def test_trainer_node_given_a_signal_while_starting_exits_quietly_and_fast(start
     assert "Error" not in output and "Traceback" not in output, output
 
 
+def test_ctrl_c_pressed_again_while_policy_server_node_starts_or_stops_exits_quietly(start_node, ros):
+    """An impatient user: Ctrl-C as soon as policy_server_node is on the graph (it is still importing torch and
+    loading its model), then again and again until it has gone. The later signals must not interrupt the clean-up
+    that the first one started: the exit code is the first signal's (0) and no traceback is printed."""
+    server = start_node("policy_server_node")
+    deadline = time.monotonic() + 30.0
+    signals = 0
+    while server.proc.poll() is None and time.monotonic() < deadline:
+        server.proc.send_signal(signal.SIGINT)
+        signals += 1
+        try:
+            server.proc.wait(timeout=0.002)  # a fresh Ctrl-C every few ms: some land in the clean-up
+        except subprocess.TimeoutExpired:
+            pass
+    seconds_left = deadline - time.monotonic()
+    server.stop()
+    output = server.output()
+    assert signals >= 2 and seconds_left > 0, (signals, output)
+    assert "Traceback" not in output and "KeyboardInterrupt" not in output, output
+    assert server.proc.returncode == 0, (server.proc.returncode, output)
+
+
 def test_dds_traffic_stays_on_loopback(start_node, ros, tmp_path):
     """Every datagram the mapper sends, discovery included, goes to 127.0.0.0/8 or ::1."""
     from mav_explore_mapper.client import MapperClient
