@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from mav_explore_cli.train import env_change
+
 
 def add_parser(commands) -> None:
     import argparse
@@ -26,6 +28,9 @@ def add_parser(commands) -> None:
     parser.add_argument("--rules", choices=("default", "thesis"), default="default",
                         help="the rules random and the teacher are scored under, and every run whose folder does "
                              "not say (default: default)")
+    parser.add_argument("--env", action="append", default=[], metavar="FIELD=VALUE", type=env_change,
+                        help="a setting of --rules changed (as train --env), for random, the teacher and every "
+                             "run scored under --rules")
     parser.add_argument("--same-rules", action="store_true",
                         help="score every run under --rules, not under its own (a thesis-rules model with the "
                              "shield, say)")
@@ -35,7 +40,7 @@ def add_parser(commands) -> None:
 
 
 def _policy(folder: Path):
-    """(factory, rules) of a run folder."""
+    """(factory, EnvConfig it was trained under or None when its folder does not say) of a run folder."""
     from mav_explore_rl import evaluation
     from mav_explore_rl.policy import load_policy
     from mav_explore_rl.training import load_checkpoint, saved_run_config
@@ -46,8 +51,19 @@ def _policy(folder: Path):
     policy = load_policy(folder / "model.pt")
     rules = None
     if (folder / "checkpoint.pt").is_file():
-        rules = saved_run_config(load_checkpoint(folder)["run"]).rules
+        rules = saved_run_config(load_checkpoint(folder)["run"]).env_config
     return evaluation.greedy_factory(policy.learner), rules
+
+
+def rule_changes(rules) -> dict:
+    """An EnvConfig as the preset it is, or the settings where it differs from every preset's nearest one."""
+    import dataclasses
+
+    from mav_explore_rl.env import ENV_PRESETS
+    changes = {name: {k: v for k, v in dataclasses.asdict(rules).items() if getattr(preset, k) != v}
+               for name, preset in ENV_PRESETS.items()}
+    name = min(changes, key=lambda n: len(changes[n]))
+    return {"preset": name, "changes": changes[name]}
 
 
 def run(args) -> int:
@@ -55,7 +71,7 @@ def run(args) -> int:
 
     from mav_explore_cli import plots
     from mav_explore_rl import evaluation
-    from mav_explore_rl.env import ENV_PRESETS, GENERATED_KINDS
+    from mav_explore_rl.env import GENERATED_KINDS, env_rules
     if args.worlds < 1 or args.spawns < 1:
         print("mav-explore compare: --worlds and --spawns must be >= 1")
         return 2
@@ -66,23 +82,24 @@ def run(args) -> int:
         return 2
     policies = {}
     try:
+        shared_rules = env_rules(args.rules, dict(args.env))
         for entry in args.runs:
             label, _, folder = entry.rpartition("=") if "=" in entry else (Path(entry).name, "", entry)
             factory, rules = _policy(Path(folder))
-            policies[label] = (factory, args.rules if args.same_rules or rules is None else rules)
+            policies[label] = (factory, shared_rules if args.same_rules or rules is None else rules)
     except (ValueError, OSError, KeyError) as exc:  # PolicyError is a ValueError
         print(f"mav-explore compare: {exc}")
         return 2
     if not args.no_baselines:
-        policies = {"random": (evaluation.random_factory(), args.rules),
-                    "frontier teacher": (evaluation.frontier_factory(), args.rules), **policies}
+        policies = {"random": (evaluation.random_factory(), shared_rules),
+                    "frontier teacher": (evaluation.frontier_factory(), shared_rules), **policies}
     episodes = evaluation.eval_episodes(kinds, args.worlds, args.spawns)
     report = {"episodes": len(episodes), "worlds_per_kind": args.worlds, "spawns": args.spawns, "policies": {}}
     bar = tqdm(total=len(episodes) * len(policies), unit="episode", desc="compare", dynamic_ncols=True)
     for label, (factory, rules) in policies.items():
         bar.set_postfix_str(label)
-        results = evaluation.run_episodes(factory, episodes, ENV_PRESETS[rules], progress=bar.update)
-        report["policies"][label] = {"rules": rules, "summary": evaluation.summarise(results),
+        results = evaluation.run_episodes(factory, episodes, rules, progress=bar.update)
+        report["policies"][label] = {"rules": rule_changes(rules), "summary": evaluation.summarise(results),
                                      "final_coverage": [round(r["final_coverage"], 4) for r in results]}
     bar.close()
     if "random" in report["policies"]:

@@ -40,6 +40,15 @@ def whole_number(low: int):
     return parse
 
 
+def env_change(text: str):
+    """argparse type of --env: (field, typed value), or argparse's error naming the fields."""
+    from mav_explore_rl.env import parse_env_change
+    try:
+        return parse_env_change(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def add_parser(commands) -> None:
     parser = commands.add_parser("train", help="train the DQN in-process", description=__doc__,
                                  formatter_class=_HelpFormatter)
@@ -68,6 +77,9 @@ def add_parser(commands) -> None:
     parser.add_argument("--eval-spawns", type=whole_number(1), default=2, help="spawns per evaluation world")
     parser.add_argument("--rules", choices=("default", "thesis"),
                         help="the environment's reward and endings (default: the preset's name)")
+    parser.add_argument("--env", action="append", default=[], metavar="FIELD=VALUE", type=env_change,
+                        help="change one setting of the rules (an EnvConfig field: shield=false, "
+                             "world_change_steps=10000, limits_terminate=true, ...; repeatable), for ablations")
     parser.add_argument("--demo-steps", type=whole_number(0), default=0,
                         help="steps of the frontier teacher in the replay before the learner's own (DQfD; they "
                              "count toward --steps)")
@@ -185,7 +197,7 @@ def run(args) -> int:
                                eval_spawns=args.eval_spawns, checkpoint_every=args.checkpoint_every,
                                seed=args.seed, device=args.device, vector=args.vector,
                                save_replay=args.save_replay, demo_steps=args.demo_steps,
-                               demo_pretrain_updates=args.demo_pretrain_updates)
+                               demo_pretrain_updates=args.demo_pretrain_updates, env_changes=dict(args.env))
         if args.resume is None:
             try:
                 check_world(args.world)

@@ -54,11 +54,14 @@ class EnvConfig:
     wall_threshold: float = DEFAULT_WALL_THRESHOLD
     shield: bool = True  # mask the moves the known map already shows blocked
     shield_clearance: float = 0.3  # what a move must keep from known obstacles (the planners' robot radius)
+    # The mission's regime: after this many steps in a row without discoveries the global planner (best-position)
+    # flies the robot on and the policy goes on from where it lands (0: never; missions hand over after 10).
+    handover_steps: int = 0
 
     def __post_init__(self) -> None:
         """Refuse values no episode can be run with, naming the field."""
         whole = {"max_idle_steps": 1, "max_consecutive_collisions": 0, "max_episode_steps": 1,
-                 "world_change_steps": 0, "frames": 1}
+                 "world_change_steps": 0, "frames": 1, "handover_steps": 0}
         for name, low in whole.items():
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
@@ -83,6 +86,38 @@ ENV_PRESETS = {
 }
 
 
+def env_rules(rules: str, changes: dict[str, Any] | None = None) -> EnvConfig:
+    """The EnvConfig of preset `rules` with `changes` (field: value) applied, for ablations of one rule at a time;
+    ValueError naming an unknown preset or field, or a value EnvConfig refuses."""
+    if rules not in ENV_PRESETS:
+        raise ValueError(f"unknown rules '{rules}' (one of {', '.join(ENV_PRESETS)})")
+    known = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = sorted(set(changes or {}) - known)
+    if unknown:
+        raise ValueError(f"unknown environment settings {unknown} (known: {', '.join(sorted(known))})")
+    return dataclasses.replace(ENV_PRESETS[rules], **(changes or {}))
+
+
+def parse_env_change(text: str) -> tuple[str, Any]:
+    """"FIELD=VALUE" (an EnvConfig field, e.g. shield=false, world_change_steps=10000) as (field, typed value);
+    ValueError saying what was expected."""
+    name, sep, raw = text.partition("=")
+    fields = {f.name: f for f in dataclasses.fields(EnvConfig)}
+    if not sep or name not in fields:
+        raise ValueError(f"'{text}' is not FIELD=VALUE with an environment setting as FIELD "
+                         f"(one of {', '.join(sorted(fields))})")
+    default = fields[name].default
+    if isinstance(default, bool):
+        if raw.lower() not in ("true", "false"):
+            raise ValueError(f"{name} takes true or false, got '{raw}'")
+        return name, raw.lower() == "true"
+    try:
+        return name, type(default)(raw)
+    except ValueError:
+        raise ValueError(f"{name} takes a{'n integer' if isinstance(default, int) else ' number'}, "
+                         f"got '{raw}'") from None
+
+
 def step_reward(config: EnvConfig, new_voxels: int, collision: bool, idle_steps: int) -> float:
     """The reward of one step; `idle_steps` counts this step if it discovered nothing."""
     reward = config.collision_reward if collision else new_voxels / config.reward_scale
@@ -101,6 +136,11 @@ class EpisodeRules:
 
     def reset(self) -> None:
         self.steps = self.idle_steps = self.collisions_in_a_row = 0
+
+    def handed_over(self, steps: int) -> None:
+        """`steps` flown by the global planner: they count toward the budget; the robot is no longer stuck."""
+        self.steps += steps
+        self.idle_steps = self.collisions_in_a_row = 0
 
     def step(self, new_voxels: int, collision: bool) -> tuple[float, bool, bool]:
         """(reward, terminated, truncated) of one step."""
@@ -142,6 +182,9 @@ class MavExploreEnv(gym.Env):
             from mav_explore_rl.transports import LocalTransport
             self.transport = LocalTransport(mapper_config)
         elif transport == "ros":
+            if self.config.handover_steps:
+                raise ValueError("handover_steps needs the in-process mapper (transport='local'): the global "
+                                 "planner reads the whole known map")
             from mav_explore_rl.transports import RosTransport
             self.transport = RosTransport(namespace, timeout, mapper_config=mapper_config)
         else:
@@ -189,6 +232,10 @@ class MavExploreEnv(gym.Env):
         output = self.transport.reset(int(self.np_random.integers(2**31 - 1)), world)
         self._episode_world = world
         self.rules.reset()
+        self._history = [(output.pose[0], output.pose[1], output.new_voxels)]
+        if self.config.handover_steps:  # imported here: the planners cost 0.7 s (numba) that few need
+            from mav_explore_planning.planners import BestPositionPlanner, planning_clearance
+            self._planner = BestPositionPlanner(planning_clearance(self.transport.config))
         self._last_action = -1
         images = self._stack.reset(self._frame(output))
         self._last_output = output
@@ -205,7 +252,38 @@ class MavExploreEnv(gym.Env):
         self._last_action = int(action)
         self._last_output = output
         images = self._stack.push(self._frame(output))
-        return self._observation(images, output), reward, terminated, truncated, self._info(output)
+        self._history.append((output.pose[0], output.pose[1], output.new_voxels))
+        planned = 0
+        if self.config.handover_steps and self.rules.idle_steps >= self.config.handover_steps and \
+                not (terminated or truncated):
+            output, images, planned, explored = self._hand_over(output, images)
+            terminated, truncated = explored, not explored and self.rules.steps >= self.config.max_episode_steps
+        return self._observation(images, output), reward, terminated, truncated, self._info(output, planned)
+
+    def _hand_over(self, output: StepOutput, images: np.ndarray):
+        """The global planner's plan flown, as a mission does when its policy is stuck (mav_explore_planning.
+        mission): its steps count toward the step budget but their discoveries are not the policy's reward, and
+        the policy's next transition starts where the plan ended, so it learns from the states a mission leaves
+        it in. (answer, images, steps flown, whether no reachable frontier is left: the world is explored)."""
+        known = self.transport.known_map()
+        plan, _ = self._planner.plan(known, np.array(output.pose[:2]), self._history)
+        if plan is None:
+            return output, images, 0, True
+        flown = 0
+        for move in plan.moves[:self.config.max_episode_steps - self.rules.steps]:
+            start = np.array(output.pose[:2])
+            output = self.transport.step(move.action, move.length)
+            flown += 1
+            self._last_action, self._last_output = move.action, output
+            images = self._stack.push(self._frame(output))
+            self._history.append((output.pose[0], output.pose[1], output.new_voxels))
+            if output.collision:
+                self._planner.collided(start, move.action)
+                break
+        else:
+            self._planner.arrived(self.transport.known_map(), plan, np.array(output.pose[:2]))
+        self.rules.handed_over(flown)
+        return output, images, flown, False
 
     def _observation(self, images: np.ndarray, output: StepOutput):
         if self.observation == "thesis":
@@ -228,13 +306,13 @@ class MavExploreEnv(gym.Env):
                 allowed[self._last_action] = False
         return allowed
 
-    def _info(self, output: StepOutput) -> dict:
+    def _info(self, output: StepOutput, planned: int = 0) -> dict:
         return {"new_voxels": output.new_voxels, "collision": output.collision, "coverage": output.coverage,
                 "allowed": self.allowed(output),
                 "coverage_connected": output.coverage_connected,
                 "pose": np.array(output.pose), "known_voxels": output.known_voxels,
                 "episode_step": self.rules.steps, "idle_steps": self.rules.idle_steps,
-                "last_action": self._last_action, "world": self._episode_world}
+                "last_action": self._last_action, "world": self._episode_world, "planned_steps": planned}
 
     def render(self):
         if self.render_mode is None:

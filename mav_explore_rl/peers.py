@@ -21,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 from mav_explore_rl import evaluation
-from mav_explore_rl.env import MavExploreEnv
+from mav_explore_rl.env import MavExploreEnv, env_rules
 from mav_explore_rl.networks import network_input, torso
 
 ALGOS = ("sb3-dqn", "sb3-ppo", "sb3-a2c")
@@ -98,11 +98,12 @@ def make_model(algo: str, run, env):
 
 
 def load_peer(folder: Path):
-    """(the SB3 model of a `--algo sb3-*` run folder, the rules it was trained under)."""
+    """(the SB3 model of a `--algo sb3-*` run folder, the EnvConfig it was trained under)."""
     from stable_baselines3 import A2C, DQN, PPO
     about = json.loads((Path(folder) / "peer.json").read_text())
     classes = {"sb3-dqn": DQN, "sb3-ppo": PPO, "sb3-a2c": A2C}
-    return classes[about["algo"]].load(Path(folder) / "model.zip", device="cpu"), about["rules"]
+    rules = env_rules(about["rules"], about.get("env_changes"))
+    return classes[about["algo"]].load(Path(folder) / "model.zip", device="cpu"), rules
 
 
 def sb3_factory(model):
@@ -131,7 +132,8 @@ def train_peer(algo: str, run, out: Path) -> dict:
     elapsed = time.monotonic() - started
     env.close()
     model.save(out / "model.zip")
-    (out / "peer.json").write_text(json.dumps({"algo": algo, "rules": run.rules, "world": run.world}))
+    (out / "peer.json").write_text(json.dumps({"algo": algo, "rules": run.rules, "env_changes": run.env_changes,
+                                                  "world": run.world}))
     episodes = evaluation.eval_episodes(evaluation.kinds_of(run.world), run.eval_worlds, run.eval_spawns)
     results = evaluation.run_episodes(sb3_factory(model), episodes, run.env_config) if episodes else []
     evaluations = []

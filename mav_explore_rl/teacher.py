@@ -28,10 +28,6 @@ class FrontierTeacher:
         self.plan = None
         self.stopped = ""
 
-    def _known(self, env) -> KnownMap:
-        grid, origin = env.transport.mapper.known_map()
-        return KnownMap(grid, tuple(origin), env.transport.config.resolution)
-
     def act(self, env, info) -> int:
         """The next move after `info` (the environment's last info: pose, collision, allowed moves)."""
         position = np.asarray(info["pose"][:2], dtype=np.float64)
@@ -40,10 +36,10 @@ class FrontierTeacher:
             self.planner.collided(position, int(info["last_action"]))
             self.plan = None
         if self.plan is not None and not self.plan.moves:
-            self.planner.arrived(self._known(env), self.plan, position)
+            self.planner.arrived(env.transport.known_map(), self.plan, position)
             self.plan = None
         if self.plan is None:
-            known = self._known(env)
+            known = env.transport.known_map()
             self.plan, self.stopped = self.planner.plan(known, position)
             if self.plan is not None and not self.plan.moves:
                 self.planner.arrived(known, self.plan, position)

@@ -21,7 +21,7 @@ import json
 import os
 import signal
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
@@ -32,7 +32,7 @@ import yaml
 from tqdm import tqdm
 
 from mav_explore_rl import evaluation
-from mav_explore_rl.env import ENV_PRESETS, EnvConfig, MavExploreEnv
+from mav_explore_rl.env import EnvConfig, MavExploreEnv, env_rules
 from mav_explore_rl.learner import DQNLearner, LearnerConfig
 from mav_explore_rl.replay import ReplayBuffer
 from mav_explore_rl.shield import mask_bits
@@ -81,6 +81,7 @@ class RunConfig:
     progress: bool = True
     demo_steps: int = 0  # frontier-teacher steps in the replay before the learner's own (DQfD)
     demo_pretrain_updates: int = 2_000
+    env_changes: dict = field(default_factory=dict)  # EnvConfig fields changed from the rules' preset (ablations)
 
     def __post_init__(self) -> None:
         for name in ("steps", "envs"):
@@ -90,12 +91,11 @@ class RunConfig:
                      "demo_pretrain_updates"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
-        if self.rules not in ENV_PRESETS:
-            raise ValueError(f"unknown rules '{self.rules}' (one of {', '.join(ENV_PRESETS)})")
+        env_rules(self.rules, self.env_changes)  # refuses an unknown preset, field or value before anything runs
 
     @property
     def env_config(self) -> EnvConfig:
-        return ENV_PRESETS[self.rules]
+        return env_rules(self.rules, self.env_changes)
 
 
 def _interrupt(signum, frame) -> None:

@@ -41,8 +41,15 @@ class LocalTransport:
             self._worlds = {world: make_world(world, self.config.resolution)}  # keep one: worlds can be large
         return self.mapper.reset(seed, self._worlds[world])
 
-    def step(self, action: int) -> StepOutput:
-        return self.mapper.step(action)
+    def step(self, action: int, magnitude: float = 0.0) -> StepOutput:
+        """`magnitude` 0: the configured move length."""
+        return self.mapper.step(action, magnitude)
+
+    def known_map(self):
+        """The whole known map (planners.KnownMap), for what plans on it: the teacher, the mission's hand-over."""
+        from mav_explore_planning.planners import KnownMap
+        grid, origin = self.mapper.known_map()
+        return KnownMap(grid, tuple(origin), self.config.resolution)
 
     def close(self) -> None:
         self._worlds.clear()

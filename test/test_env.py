@@ -149,6 +149,33 @@ def test_default_rules_truncate_at_the_limits_with_rewards_in_the_loss_scale(sma
     assert set(np.round(rewards[-30:], 6)) <= {-0.01, -1.01}
 
 
+def test_the_missions_hand_over_flies_the_planner_once_stuck_and_an_explored_world_ends(small_room):
+    """handover_steps: after 10 steps in a row without discoveries the best-position planner flies the robot on,
+    within the same env step; its steps count toward the budget, its discoveries are not the policy's reward,
+    and the policy goes on unstuck. With no reachable frontier left the episode terminates."""
+    env = MavExploreEnv(world="rooms:seed=3", handover_steps=10, max_episode_steps=400, denoiser=None)
+    _, info = env.reset(seed=5)
+    rewards, infos, ends = [], [], []
+    while not ends or ends[-1] == (False, False):  # pace left and right, as a stuck policy does
+        allowed = [move for move in (LEFT, RIGHT) if info["allowed"][move] and move != info["last_action"]]
+        _, reward, terminated, truncated, info = env.step(allowed[0] if allowed else int(np.argmax(info["allowed"])))
+        rewards.append(reward), infos.append(info), ends.append((terminated, truncated))
+    handovers = [i for i, info in enumerate(infos) if info["planned_steps"]]
+    assert len(handovers) >= 5, "pacing never handed over"
+    for i in handovers:
+        before, after = infos[i - 1], infos[i]
+        assert before["idle_steps"] == 9 and after["idle_steps"] == 0
+        assert after["episode_step"] == before["episode_step"] + 1 + after["planned_steps"]
+        assert rewards[i] == pytest.approx(-0.01)  # the policy's own idle move, not the plan's discoveries
+    assert not any(info["planned_steps"] for info in infos if 0 < info["idle_steps"] < 10)
+    assert infos[-1]["episode_step"] == 400 and ends[-1] == (False, True) and len(infos) < 400
+    assert infos[-1]["coverage"] > 2 * infos[handovers[0] - 1]["coverage"]  # the plans took it somewhere new
+    explored = MavExploreEnv(world=small_room, handover_steps=10, denoiser=None)
+    explored.reset(seed=2)
+    _, infos, ends = run(explored, [UP, DOWN, LEFT, RIGHT, RIGHT, LEFT, LEFT, RIGHT] * 3 + [LEFT, RIGHT] * 40)
+    assert ends[-1] == (True, False) and infos[-1]["idle_steps"] == 10 and infos[-1]["planned_steps"] == 0
+
+
 def test_worlds_change_on_schedule_and_seeds_fix_everything():
     env = MavExploreEnv(world="rooms", world_change_steps=30, max_episode_steps=20)
     _, info = env.reset(seed=4)

@@ -3,6 +3,7 @@ the replay, the two-view input, the evaluation's intervals, and the peers' learn
 evaluation."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 
@@ -11,13 +12,15 @@ import pytest
 import torch
 
 from conftest import ros2_run_path
-from mav_explore_rl.env import MavExploreEnv
+from mav_explore_rl.env import ENV_PRESETS, MavExploreEnv
 from mav_explore_rl.evaluation import interval, random_factory, run_episodes, eval_episodes, summarise
 from mav_explore_rl.learner import DQNLearner, LearnerConfig, allowed_actions
 from mav_explore_rl.networks import network_input
 from mav_explore_rl.replay import ReplayBuffer
 from mav_explore_rl.shield import allowed_from_output, mask_bits
-from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path
+from mav_explore_rl.peers import load_peer
+from mav_explore_rl.training import RunConfig, Trainer, load_checkpoint, load_learner_config, preset_path, \
+    saved_run_config
 
 DEFAULT = load_learner_config(preset_path("default"))
 
@@ -167,7 +170,8 @@ def test_random_and_policies_are_scored_on_the_same_unseen_episodes_split_by_kin
 def test_train_algos_write_the_same_evaluation_schema(algo, tmp_path):
     out = tmp_path / algo
     run = subprocess.run([ros2_run_path("mav-explore"), "train", "--algo", algo, "--steps", "200", "--envs", "1",
-                          "--world", "rooms", "--eval-worlds", "1", "--eval-spawns", "1", "--out", str(out)],
+                          "--world", "rooms", "--eval-worlds", "1", "--eval-spawns", "1", "--out", str(out),
+                          "--env", "handover_steps=10", "--env", "shield=false"],
                          capture_output=True, text=True, timeout=900, env={**__import__("os").environ,
                                                                            "OMP_NUM_THREADS": "1"})
     assert run.returncode == 0, run.stdout + run.stderr
@@ -177,6 +181,9 @@ def test_train_algos_write_the_same_evaluation_schema(algo, tmp_path):
     assert set(entry["summary"]) == {"all", "rooms"}
     assert set(entry["summary"]["rooms"]) == {"episodes", "mean", "low", "high", "collisions_per_100_steps"}
     assert (out / ("model.zip" if algo.startswith("sb3") else "model.pt")).is_file()
+    # The changed rules are the run's: kept with it, for --resume and for compare's scoring under its own rules.
+    rules = load_peer(out)[1] if algo.startswith("sb3") else saved_run_config(load_checkpoint(out)["run"]).env_config
+    assert rules == dataclasses.replace(ENV_PRESETS["default"], handover_steps=10, shield=False)
 
 
 def test_the_mission_s_dqn_agent_never_flies_a_move_the_shield_masks():

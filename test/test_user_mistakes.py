@@ -130,7 +130,10 @@ def test_env_node_ends_at_a_reset_the_mapper_refuses(start_node, tmp_path):
     (["--world", "rooms:sed=3"], ["rooms worlds have no option 'sed'", "options: seed, width"]),
     (["--envs", "0"], ["argument --envs: must be >= 1, got 0"]),
     (["--buffer-size", str(10**12)], ["a replay memory of 1,000,000,000,000 transitions needs"]),
-], ids=["unknown-world", "world-option", "envs", "memory"])
+    (["--env", "shield=maybe"], ["argument --env: shield takes true or false, got 'maybe'"]),
+    (["--env", "sheild=false"], ["'sheild=false' is not FIELD=VALUE", "shield, shield_clearance"]),
+    (["--env", "world_change_steps=-1"], ["EnvConfig.world_change_steps must be a whole number >= 0, got -1"]),
+], ids=["unknown-world", "world-option", "envs", "memory", "env-value", "env-field", "env-range"])
 def test_train_refuses_a_mistake_at_once_and_leaves_no_run_folder(tmp_path, options, words):
     """Called by its full path without the venv activated, too (it used to need AMENT_PREFIX_PATH)."""
     result = user_run("mav-explore", "train", "--out", "run", *options, cwd=tmp_path)
