@@ -8,8 +8,9 @@ clients with the ros2 CLI's argument order, so that a ROS user's habits carry ov
   action list | send_goal (or send-goal) NAME TYPE [GOAL]     feedback printed; Ctrl-C cancels the goal
 
 Values are YAML ("{max_steps: 100}"). A name that is not on the graph is refused with the names that are (exit
-code 1), once it has not appeared within --timeout seconds. A list looks at the graph for --spin-time seconds (a
-new process needs about a second or two to discover the graph).
+code 1), once it has not appeared within --timeout seconds. echo and hz wait as long for the topic's publishers and
+subscribe with the QoS they offer (a latched map is then received by a late joiner). A list looks at the graph for
+--spin-time seconds (a new process needs about a second or two to discover the graph).
 """
 from __future__ import annotations
 
@@ -214,6 +215,15 @@ def look_up(node, kind: str, name: str, listing, timeout: float):
     return found
 
 
+def offered_qos(node, topic: str, timeout: float) -> list:
+    """The QoS profiles of the topic's publishers, once one is discovered (waiting up to `timeout` s; [] if none
+    came). A topic is on the graph as soon as any endpoint of it is, a subscription of another node say: a
+    subscription made before its transient local publisher is known would be volatile and never get a latched
+    message (the map) that was published before it."""
+    found = spin_until(node, lambda: node.get_publishers_info_by_topic(topic), timeout)
+    return [info.qos_profile for info in found or ()]
+
+
 def check_type(kind: str, name: str, given: str | None, on_graph: list[str]) -> str:
     if given and not any(same_type(given, t) for t in on_graph):
         raise ValueError(f"{kind} '{name}' is of type {', '.join(on_graph)}, not {given}")
@@ -244,8 +254,8 @@ def topic_echo(args, node) -> int:
         print(dump(to_plain(field_of(message, args.field), args.truncate_length)))
         print("---", flush=True)
 
-    offered = [info.qos_profile for info in node.get_publishers_info_by_topic(name)]
-    node.create_subscription(message_class, name, on_message, subscription_profile(offered, 10))
+    node.create_subscription(message_class, name, on_message,
+                             subscription_profile(offered_qos(node, name, args.timeout), 10))
     try:
         spin_until(node, lambda: args.once and received, None)
     except KeyboardInterrupt:
@@ -264,8 +274,8 @@ def topic_hz(args, node) -> int:
         arrivals.append(time.monotonic())
         del arrivals[:-args.window]
 
-    offered = [info.qos_profile for info in node.get_publishers_info_by_topic(name)]
-    node.create_subscription(message_class, name, on_message, subscription_profile(offered, 10), raw=True)
+    node.create_subscription(message_class, name, on_message,
+                             subscription_profile(offered_qos(node, name, args.timeout), 10), raw=True)
     try:
         while True:
             spin_until(node, lambda: False, 1.0)
@@ -431,8 +441,8 @@ def add_parser(commands) -> None:
         sub.add_argument("--spin-time", type=float, default=SPIN_TIME_S,
                          help=f"seconds a list looks at the graph (default {SPIN_TIME_S})")
         sub.add_argument("--timeout", type=float, default=LOOKUP_TIMEOUT_S,
-                         help=f"seconds to wait for a named topic, node, service or action to appear (default "
-                              f"{LOOKUP_TIMEOUT_S})")
+                         help=f"seconds to wait for a named topic (and its publishers), node, service or action to "
+                              f"appear (default {LOOKUP_TIMEOUT_S})")
         sub.set_defaults(run=lambda args: run_verb(run, args))
         return sub
 

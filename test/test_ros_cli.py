@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import signal
 import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -17,6 +19,7 @@ from mav_explore_mapper.client import MapperClient
 
 TIMEOUT_S = 300.0  # a command on the loaded 2-core VM was seen to take 20 s to start (its imports) and more
 CLI_NODE = "_mav_explore_ros_"
+LATCHED_PEER = [sys.executable, str(Path(__file__).with_name("latched_peer.py"))]
 
 
 def command(*args: str) -> list[str]:
@@ -56,15 +59,16 @@ class Background:
             import rclpy
             rclpy.spin_once(ros, timeout_sec=0.1)
 
-    def wait(self) -> int:
+    def wait(self, timeout: float = TIMEOUT_S) -> int:
         try:
-            return self.proc.wait(timeout=TIMEOUT_S)
+            return self.proc.wait(timeout=timeout)
         finally:
             self.proc.kill()
 
 
-def cli_subscribed(ros, topic: str) -> bool:
-    return any(info.node_name.startswith(CLI_NODE) for info in ros.get_subscriptions_info_by_topic(topic))
+def cli_subscriptions(ros, topic: str) -> int:
+    """How many of the commands subscribe to `topic` now."""
+    return sum(info.node_name.startswith(CLI_NODE) for info in ros.get_subscriptions_info_by_topic(topic))
 
 
 @pytest.fixture
@@ -154,8 +158,8 @@ def test_echo_once_with_a_field_and_hz_follow_the_mapper_stepping(tmp_path, ros,
     coverage = Background(tmp_path, "topic", "echo", "/step_result", "--once", "--field", "coverage")
     pose = Background(tmp_path, "topic", "echo", "pose", "geometry_msgs/msg/PoseStamped", "--once")
     hz = Background(tmp_path, "topic", "hz", "/step_result")
-    wait_until(lambda: cli_subscribed(ros, "/step_result") and cli_subscribed(ros, "/pose"), TIMEOUT_S,
-               "the commands subscribing", spin_node=ros)
+    wait_until(lambda: cli_subscriptions(ros, "/step_result") == 2 and cli_subscriptions(ros, "/pose") == 1, TIMEOUT_S,
+               "the three commands subscribing", spin_node=ros)  # each once it has found the topic's publisher
     answers = []
     hz.wait_output("average rate:", ros, between=lambda: answers.append(mapper.step(len(answers) % 4)))
     assert coverage.wait() == 0 and pose.wait() == 0
@@ -167,6 +171,25 @@ def test_echo_once_with_a_field_and_hz_follow_the_mapper_stepping(tmp_path, ros,
     hz.proc.send_signal(signal.SIGINT)
     assert hz.wait() == 0, hz.err.read_text()
     assert "\tmin: " in hz.output() and "window: " in hz.output()
+
+
+def test_echo_gets_a_latched_message_that_went_by_before_its_publisher_was_discovered(tmp_path, ros, start_node):
+    """A late joiner on a latched topic: echo finds the topic through a (volatile) subscription of another node,
+    before the transient local publisher exists; that publisher then publishes once. Echo must wait for the
+    publisher and subscribe as it offers (transient local) to get the message: a volatile subscription made at
+    once would wait for ever."""
+    from std_msgs.msg import String
+    topic = "/latched"
+    other = ros.create_subscription(String, topic, lambda _: None, 10)
+    try:
+        echo = Background(tmp_path, "topic", "echo", topic, "--once", "--field", "data", "--timeout", str(TIMEOUT_S))
+        wait_until(lambda: any(n.startswith(CLI_NODE) for n in ros.get_node_names()), TIMEOUT_S,
+                   "the echo command on the graph", spin_node=ros)
+        start_node("latched_peer", command=LATCHED_PEER)
+        assert echo.wait(timeout=60.0) == 0, echo.err.read_text()
+        assert echo.output() == "published once\n---\n"
+    finally:
+        ros.destroy_subscription(other)
 
 
 def test_a_service_call_resets_the_mapper_with_yaml_values(mapper):
