@@ -94,13 +94,15 @@ def _unreadable(data: bytes, exc: Exception) -> str:
     return f"is damaged (cut short or modified?): {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
 
 
-def load_policy(source: bytes | Path, version: int = 0) -> LoadedPolicy:
-    """A policy from checkpoint bytes or a checkpoint file; PolicyError naming the cause when it is missing,
-    not a model (text, random bytes, a training checkpoint), damaged, of another format, or has tensors that do
-    not fit the network its config describes."""
+def load_policy(source: bytes | str | Path, version: int = 0) -> LoadedPolicy:
+    """A policy from checkpoint bytes or a checkpoint file (its path, str or Path); PolicyError naming the cause
+    when it is missing, not a model (text, random bytes, a training checkpoint), damaged, of another format, or
+    has tensors that do not fit the network its config describes."""
     import torch
 
     from mav_explore_rl.learner import DQNLearner, LearnerConfig
+    if isinstance(source, str):
+        source = Path(source)
     where = f"'{source}'" if isinstance(source, Path) else "the weights"
     try:
         data = source.read_bytes() if isinstance(source, Path) else source  # a model is a few MB

@@ -238,13 +238,14 @@ class Trainer:
         bar.close()
         self.learner.steps += steps
         c = self.config
+        sync_every = max(1, c.target_update // c.train_freq)  # updates between syncs, as in training
         for k in tqdm(range(run.demo_pretrain_updates), disable=not run.progress, dynamic_ncols=True,
                       desc="pre-training on demonstrations"):
             batch = self.replay.sample(c.batch_size, self.learner.rng, beta=self.learner.beta(), pool=c.pool,
                                        centre=c.centre)
             result = self.learner.update(batch)
             self.replay.update_priorities(batch.indices, result["td_errors"])
-            if k % c.target_update == 0:
+            if k % sync_every == 0:
                 self.learner.sync_target()
         self.learner.sync_target()
 

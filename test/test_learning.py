@@ -107,7 +107,9 @@ def test_the_shield_works_from_the_submap_alone():
         expected = allowed_from_output(output, 0.3)
         if output.collision:
             expected[action] = False
-        assert (info["allowed"] == expected).all() or not expected.any()
+            if not expected.any():  # all but the refused move blocked: the true world decides (env.allowed)
+                expected = np.arange(4) != action
+        assert (info["allowed"] == expected).all()
 
 
 def test_demonstrations_enter_the_replay_with_their_flag_and_their_margin_loss(tmp_path):

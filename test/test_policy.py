@@ -57,6 +57,8 @@ def test_weights_travel_as_bytes_and_answer_like_the_learner():
 def test_unusable_checkpoints_are_refused_naming_the_cause(tmp_path):
     with pytest.raises(PolicyError, match="does not exist"):
         load_policy(tmp_path / "missing.pt")
+    with pytest.raises(PolicyError, match="missing.pt' does not exist"):  # a path as text is a path too
+        load_policy(str(tmp_path / "missing.pt"))
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(b"not a checkpoint at all")
     with pytest.raises(PolicyError, match=f"'{corrupt}' is not a model: it is a text file"):
