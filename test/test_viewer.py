@@ -13,7 +13,7 @@ import time
 import pytest
 from conftest import REPO, wait_until
 
-from mav_explore_bag.definitions import complete_definition
+from mav_explore_bag.definitions import DELIMITER, UnknownMessageType, complete_definition, import_message_type
 from mav_explore_bag.viewer_node import FoxgloveServer, forwardable
 from mav_explore_mapper.client import MapperClient
 
@@ -32,7 +32,8 @@ class FoxgloveClient:
         self.channels: dict[str, dict] = {}  # topic -> advertised channel
         self.server_info = None
         self._subscribed: dict[int, str] = {}  # subscription id -> topic
-        self.messages: dict[str, list] = {}  # topic -> decoded messages
+        self.messages: dict[str, list] = {}  # topic -> decoded messages (payloads, for those in `undecoded`)
+        self.undecoded: set[str] = set()
         self.statuses: list[dict] = []
 
     def receive(self, timeout: float = 0.05) -> bool:
@@ -45,7 +46,9 @@ class FoxgloveClient:
             assert frame[0] == MESSAGE_DATA, f"unexpected binary opcode {frame[0]}"
             subscription, _receive_time = struct.unpack_from("<IQ", frame, 1)
             topic = self._subscribed[subscription]
-            self.messages.setdefault(topic, []).append(self._decode(self.channels[topic], frame[13:]))
+            payload = frame[13:]
+            self.messages.setdefault(topic, []).append(
+                payload if topic in self.undecoded else self._decode(self.channels[topic], payload))
             return True
         message = json.loads(frame)
         if message["op"] == "serverInfo":
@@ -82,7 +85,11 @@ class FoxgloveClient:
             if not self.receive():
                 between()
 
-    def subscribe(self, *topics: str) -> None:
+    def subscribe(self, *topics: str, decode: bool = True) -> None:
+        """`decode=False` keeps the payloads as they came: mcap-ros2-support's parser refuses the names rosidl gives
+        an action's types ('Explore_FeedbackMessage': no underscore allowed), which the app's parser takes."""
+        if not decode:
+            self.undecoded.update(topics)
         subscriptions = []
         for topic in topics:
             subscription = len(self._subscribed) + 1
@@ -199,6 +206,87 @@ def test_a_foxglove_client_sees_the_graph_with_its_schemas_and_decodes_real_mess
         grid = client.messages["/map"][-1]
         assert grid.header.frame_id == "map" and grid.info.width > 0
         assert len(grid.data) == grid.info.width * grid.info.height
+
+
+def defined_fields(schema: str) -> dict[str, list[str]]:
+    """{type name ('' for the schema's own type): its field names, in order} of a `ros2msg` schema, every field type
+    that is not primitive checked to have a definition of the name the field gives it (or that name with its
+    'msg' namespace, as .msg files leave it out)."""
+    sections = schema.split(DELIMITER + "\n")
+    named = {"": sections[0]} | {s.split("\n", 1)[0][len("MSG: "):]: s.split("\n", 1)[1] for s in sections[1:]}
+    fields = {}
+    for name, text in named.items():
+        fields[name] = []
+        for line in text.splitlines():
+            tokens = line.split("#", 1)[0].split()
+            if len(tokens) < 2 or "=" in line.split("#", 1)[0]:
+                continue  # a comment, a blank line or a constant
+            fields[name].append(tokens[1])
+            field_type = re.sub(r"(<=\d+)?(\[[^\]]*\])?$", "", tokens[0])
+            if "/" in field_type:
+                package, rest = field_type.split("/", 1)
+                assert {field_type, f"{package}/msg/{rest}"} & set(named), f"{name}: no definition of {field_type}"
+    return fields
+
+
+def test_action_feedback_and_status_types_have_complete_schemas_from_the_action_file():
+    """What an action server publishes (on <action>/_action/feedback and /status) is served like any topic: the
+    type is found and its schema names every type it uses, with the fields the generated classes have."""
+    from mav_explore_msgs.action import Explore
+    for type_name in ("mav_explore_msgs/action/Explore_FeedbackMessage", "action_msgs/msg/GoalStatusArray"):
+        fields = defined_fields(complete_definition(type_name))
+        for name, names in fields.items():
+            message_class = import_message_type(name or type_name)
+            assert names == list(message_class.get_fields_and_field_types()), (type_name, name)
+    assert import_message_type("mav_explore_msgs/action/Explore_FeedbackMessage") is Explore.Impl.FeedbackMessage
+    assert import_message_type("mav_explore_msgs/action/Explore_Goal") is Explore.Goal
+    fields = defined_fields(complete_definition("mav_explore_msgs/action/Explore_FeedbackMessage"))
+    assert fields[""] == ["goal_id", "feedback"]
+    assert fields["mav_explore_msgs/action/Explore_Feedback"] == list(Explore.Feedback.get_fields_and_field_types())
+    with pytest.raises(UnknownMessageType, match="not one of an action's message types"):
+        import_message_type("mav_explore_msgs/action/Explore_Nonsense")
+
+
+def test_a_mission_s_action_feedback_and_status_reach_a_client(start_node, ros, mapper):
+    from action_msgs.msg import GoalStatus
+    from mav_explore_msgs.action import Explore
+    from rclpy.action import ActionClient
+    from rclpy.serialization import deserialize_message
+    feedback_topic, status_topic = "/explore/_action/feedback", "/explore/_action/status"
+    start_node("explore_node", ["-p", "agent:=frontier"])
+    viewer, port = start_viewer(start_node)
+    explore = ActionClient(ros, Explore, "explore")
+    try:
+        with FoxgloveClient(port) as client:
+            client.wait(lambda: {feedback_topic, status_topic} <= set(client.channels), "the action's topics")
+            for topic in (feedback_topic, status_topic):
+                channel = client.channels[topic]
+                assert channel["encoding"] == "cdr" and channel["schemaEncoding"] == "ros2msg"
+                assert channel["schema"] == complete_definition(channel["schemaName"]), topic
+            assert client.channels[feedback_topic]["schemaName"] == "mav_explore_msgs/action/Explore_FeedbackMessage"
+            client.subscribe(feedback_topic, decode=False)
+            client.subscribe(status_topic)
+            wait_until(lambda: forwarding(ros, feedback_topic) and forwarding(ros, status_topic), TIMEOUT_S,
+                       "viewer_node subscribing to the action's topics", spin_node=ros, process=viewer)
+            wait_until(explore.server_is_ready, TIMEOUT_S, "the explore action server", spin_node=ros)
+            sent = explore.send_goal_async(Explore.Goal(max_steps=20, global_planner="frontier"))
+            wait_until(sent.done, TIMEOUT_S, "the goal's answer", spin_node=ros)
+            goal_id = list(sent.result().goal_id.uuid)
+
+            def spin():
+                import rclpy
+                rclpy.spin_once(ros, timeout_sec=0.05)
+            client.wait(lambda: client.messages.get(feedback_topic) and any(
+                s.status == GoalStatus.STATUS_SUCCEEDED for m in client.messages.get(status_topic, [])
+                for s in m.status_list), "the mission's feedback and its end in the status", between=spin)
+            feedback = [deserialize_message(p, Explore.Impl.FeedbackMessage) for p in client.messages[feedback_topic]]
+            assert all(list(f.goal_id.uuid) == goal_id for f in feedback)
+            assert 1 <= feedback[-1].feedback.steps <= 20 and feedback[-1].feedback.state
+            assert any(list(s.goal_info.goal_id.uuid) == goal_id for m in client.messages[status_topic]
+                       for s in m.status_list)
+        assert "not serving" not in viewer.output(), viewer.output()
+    finally:
+        explore.destroy()
 
 
 def test_a_client_that_leaves_mid_stream_costs_the_node_nothing(start_node, ros, mapper):
