@@ -66,6 +66,21 @@ class Background:
             self.proc.kill()
 
 
+@pytest.fixture
+def background(tmp_path):
+    """background(*args) -> Background: a command left running, killed by its PID when the test ends, whatever
+    its outcome."""
+    started: list[Background] = []
+
+    def start(*args: str) -> Background:
+        started.append(Background(tmp_path, *args))
+        return started[-1]
+    yield start
+    for command in started:
+        command.proc.kill()
+        command.proc.wait()
+
+
 def cli_subscriptions(ros, topic: str) -> int:
     """How many of the commands subscribe to `topic` now."""
     return sum(info.node_name.startswith(CLI_NODE) for info in ros.get_subscriptions_info_by_topic(topic))
@@ -154,10 +169,10 @@ def test_topics_nodes_and_parameters_as_ros2_shows_them(start_node, ros, mapper)
     assert seed.stdout == "Integer value is: 7\n", seed.stderr
 
 
-def test_echo_once_with_a_field_and_hz_follow_the_mapper_stepping(tmp_path, ros, mapper):
-    coverage = Background(tmp_path, "topic", "echo", "/step_result", "--once", "--field", "coverage")
-    pose = Background(tmp_path, "topic", "echo", "pose", "geometry_msgs/msg/PoseStamped", "--once")
-    hz = Background(tmp_path, "topic", "hz", "/step_result")
+def test_echo_once_with_a_field_and_hz_follow_the_mapper_stepping(background, ros, mapper):
+    coverage = background("topic", "echo", "/step_result", "--once", "--field", "coverage")
+    pose = background("topic", "echo", "pose", "geometry_msgs/msg/PoseStamped", "--once")
+    hz = background("topic", "hz", "/step_result")
     wait_until(lambda: cli_subscriptions(ros, "/step_result") == 2 and cli_subscriptions(ros, "/pose") == 1, TIMEOUT_S,
                "the three commands subscribing", spin_node=ros)  # each once it has found the topic's publisher
     answers = []
@@ -173,7 +188,8 @@ def test_echo_once_with_a_field_and_hz_follow_the_mapper_stepping(tmp_path, ros,
     assert "\tmin: " in hz.output() and "window: " in hz.output()
 
 
-def test_echo_gets_a_latched_message_that_went_by_before_its_publisher_was_discovered(tmp_path, ros, start_node):
+def test_echo_gets_a_latched_message_that_went_by_before_its_publisher_was_discovered(background, ros,
+                                                                                       start_node):
     """A late joiner on a latched topic: echo finds the topic through a (volatile) subscription of another node,
     before the transient local publisher exists; that publisher then publishes once. Echo must wait for the
     publisher and subscribe as it offers (transient local) to get the message: a volatile subscription made at
@@ -182,7 +198,7 @@ def test_echo_gets_a_latched_message_that_went_by_before_its_publisher_was_disco
     topic = "/latched"
     other = ros.create_subscription(String, topic, lambda _: None, 10)
     try:
-        echo = Background(tmp_path, "topic", "echo", topic, "--once", "--field", "data", "--timeout", str(TIMEOUT_S))
+        echo = background("topic", "echo", topic, "--once", "--field", "data", "--timeout", str(TIMEOUT_S))
         wait_until(lambda: any(n.startswith(CLI_NODE) for n in ros.get_node_names()), TIMEOUT_S,
                    "the echo command on the graph", spin_node=ros)
         start_node("latched_peer", command=LATCHED_PEER)
@@ -241,9 +257,9 @@ def test_send_goal_prints_feedback_and_the_result(start_node, mapper):
     assert done.stdout.rstrip().endswith("Goal finished with status: SUCCEEDED")
 
 
-def test_ctrl_c_cancels_the_goal(start_node, tmp_path, ros, mapper):
+def test_ctrl_c_cancels_the_goal(start_node, background, ros, mapper):
     explore = start_node("explore_node", ["-p", "agent:=frontier"])
-    goal = Background(tmp_path, "action", "send-goal", "explore", "mav_explore_msgs/action/Explore",
+    goal = background("action", "send-goal", "explore", "mav_explore_msgs/action/Explore",
                       "{max_steps: 1000000}")
     goal.wait_output("Feedback:", ros)
     goal.proc.send_signal(signal.SIGINT)
