@@ -6,7 +6,8 @@ serving the shipped model, explore_node) run under this project's launcher, ever
 recorder records the mission's topics, this process sends explore_node an `explore` goal (the DQN as local agent,
 the best-position planner by default) and follows its feedback; when the mission has ended, it stops the nodes,
 reads the bag back, draws the coverage curve and the trajectory from the mapper's recorded answers over the last
-map it published, checks the bag, and prints a summary line.
+map it published (the steps flown from a global plan in the plan's colour, from the goal's result), checks the bag,
+and prints a summary line.
 """
 from __future__ import annotations
 
@@ -148,16 +149,22 @@ def run(args) -> int:
     coverage = np.array([r.coverage for r in results])
     poses = np.array([(r.pose.position.x, r.pose.position.y) for r in results])
     known, origin, resolution = occupancy_from_grid_message(maps[-1])
+    segments = [(s.first_step, s.last_step, s.kind) for s in mission.planned_segments]
+    if mission.steps != len(results) - 1:  # the segments count the mission's steps; the path is the bag's
+        print(f"demo: the bag has {len(results) - 1} steps, the mission {mission.steps}: the planner's steps are not "
+              f"coloured")
+        segments = []
     plots.coverage_plot({label: coverage}, args.output / "coverage.png",
                         title=f"Coverage over ROS: {args.world.split('/')[-1]}")
     plots.trajectory_plot(make_world(args.world), known, origin, resolution, poses, args.output / "trajectory.png",
-                          title=f"{label}: {len(results) - 1} steps, coverage {coverage[-1]:.2f}")
+                          title=f"{label}: {len(results) - 1} steps, coverage {coverage[-1]:.2f}", segments=segments)
     healthy, report, contents = check(bag)
     reached = np.nonzero(coverage >= 0.9)[0]
     summary = {"world": args.world, "agent": label, "steps": len(results) - 1, "mission": mission.end_reason,
                "final_coverage": round(float(coverage[-1]), 4),
                "steps_to_90": int(reached[0]) if reached.size else None,
-               "collisions": int(sum(r.collision for r in results)), "wall_s": round(time.monotonic() - started, 1),
+               "collisions": int(sum(r.collision for r in results)), "planned_segments": [list(s) for s in segments],
+               "wall_s": round(time.monotonic() - started, 1),
                "pictures": [str(args.output / "coverage.png"), str(args.output / "trajectory.png")],
                "bag": str(bag), "bag_healthy": healthy, "bag_topics": contents["topics"], "exit_codes": exit_codes}
     (args.output / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TransitionBatch.msg"
   "msg/PolicyWeights.msg"
   "msg/TrainerProgress.msg"
+  "msg/PlannedSegment.msg"
   "srv/ResetEpisode.srv"
   "srv/GetAction.srv"
   "action/Explore.action"

@@ -23,6 +23,7 @@ import sys
 import numpy as np
 from geometry_msgs.msg import Point, PoseStamped
 from mav_explore_msgs.action import Explore
+from mav_explore_msgs.msg import PlannedSegment
 from mav_explore_msgs.srv import GetAction
 from nav_msgs.msg import Path
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
@@ -289,7 +290,9 @@ class ExploreNode(Node):
         self._publish(mission)
         r = mission.result
         result = Explore.Result(end_reason=reason, message=message, coverage=float(r.coverage[-1]), steps=r.steps,
-                                distance_m=r.distance_m, collisions=r.collisions, planner_calls=r.planner_calls)
+                                distance_m=r.distance_m, collisions=r.collisions, planner_calls=r.planner_calls,
+                                planned_segments=[PlannedSegment(first_step=first, last_step=last, kind=kind)
+                                                  for first, last, kind in r.planned_segments()])
         self.get_logger().info(f"mission ended ({reason}): coverage {r.coverage[-1]:.3f}, {r.steps} steps, "
                                f"{r.distance_m:.1f} m, {r.collisions} collisions, {r.planner_calls} planner calls")
         if self.goal_handle is not None:

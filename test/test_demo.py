@@ -17,6 +17,10 @@ def test_the_demo_explores_a_real_map_over_ros_and_records_it(tmp_path):
     assert summary["steps"] == 150 and summary["mission"] == "step_budget"
     assert 0.0 < summary["final_coverage"] <= 1.0 and summary["bag_healthy"]
     assert summary["bag_topics"]["/step_result"]["count"] >= 151
+    # the explore goal's result says which steps a global plan flew: the trajectory colours them
+    segments = summary["planned_segments"]
+    assert segments and all(1 <= first <= last <= 150 and kind in ("best-position", "home")
+                            for first, last, kind in segments)  # three best-position runs on this map, seed 0
     assert summary["bag_topics"]["/action"]["count"] == 150
     # every process of the launch files, each stopped cleanly once the mission had ended
     assert summary["exit_codes"] == {"recorder_node": 0, "mapper_node": 0, "policy_server_node": 0,

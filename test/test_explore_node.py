@@ -89,6 +89,13 @@ def test_a_dqn_mission_over_ros_reports_its_progress_and_ends_at_its_budget(star
     coverages = [f.coverage for f in feedback]
     assert coverages == sorted(coverages) and coverages[-1] == pytest.approx(result.coverage)
     assert {f.state for f in feedback} <= {"local", "global", "home"}
+    segments = [(s.first_step, s.last_step, s.kind) for s in result.planned_segments]
+    assert all(1 <= first <= last <= 80 and kind in ("best-position", "home") for first, last, kind in segments)
+    assert all(a[1] < b[0] for a, b in zip(segments, segments[1:])), segments  # in order, none overlapping
+    # a feedback sent while a plan was flown follows a step of that plan
+    for f in feedback:
+        if f.state in ("global", "home"):
+            assert any(first <= f.steps <= last for first, last, _ in segments), (f.steps, segments)
     wait_until(lambda: paths and len(paths[-1].poses) == 81, TIMEOUT_S, "the whole path", spin_node=ros)
     assert paths[-1].header.frame_id == "map"
     wait_until(lambda: markers, TIMEOUT_S, "the markers", spin_node=ros)
