@@ -31,6 +31,7 @@ from std_msgs.msg import Header
 from mav_explore_mapper.client import MapperUnavailable
 from mav_explore_rl.policy import SendWindow, TransitionBatcher
 from mav_explore_rl.policy_server_node import GET_ACTION_SERVICE
+from mav_explore_rl.shield import mask_bits
 from mav_explore_rl.trainer_node import PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_QOS, TRANSITIONS_TOPIC
 from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
 
@@ -131,7 +132,7 @@ class EnvNode(Node):
             self._observation, self._info = self.env.reset(seed=self._seed if self._episode == 0 else None)
             self._needs_reset, self._episode_return = False, 0.0
             if self.batcher is not None:
-                self.batcher.start_episode(self._observation[-2:])
+                self.batcher.start_episode(self._observation[-2:], mask_bits(self._info["allowed"]))
             self._publish_observation()
             return
         action = self._action()
@@ -142,7 +143,8 @@ class EnvNode(Node):
         self._episode_return += reward
         self._publish_observation()
         if self.batcher is not None:
-            self.batcher.add(action, reward, self._observation[-2:], terminated, truncated, info["collision"])
+            self.batcher.add(action, reward, self._observation[-2:], terminated, truncated, info["collision"],
+                             mask_bits(info["allowed"]))
             if self.batcher.ready():
                 self._send_transitions()
         if terminated or truncated:
@@ -232,6 +234,7 @@ class EnvNode(Node):
         msg.rewards = array.array("f", records.rewards.tobytes())
         msg.endings = array.array("B", records.endings.tobytes())
         msg.collisions = records.collisions.tolist()
+        msg.allowed = array.array("B", records.allowed.tobytes())
         self.transitions_pub.publish(msg)
         self._batches_sent += 1
         if self.window is not None:

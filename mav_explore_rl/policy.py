@@ -35,7 +35,7 @@ import numpy as np
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 from mav_explore_mapper.commands import ACTION_NAMES
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, FrameStack, observation_frame
-from mav_explore_rl.replay import ReplayBuffer
+from mav_explore_rl.replay import ALL_MOVES, ReplayBuffer
 
 FORMAT = "mav_explore_dqn/1"  # what training.policy_checkpoint writes
 TORCH_ARCHIVE = b"PK\x03\x04"  # torch.save writes a zip archive: every model starts so
@@ -150,6 +150,7 @@ class Records:
     endings: np.ndarray      # (N,) uint8
     collisions: np.ndarray   # (N,) bool
     frame_shape: tuple[int, int, int]
+    allowed: np.ndarray | None = None  # (N,) uint8: each frame's allowed moves as 4 bits (None: all)
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -163,17 +164,22 @@ class TransitionBatcher:
 
     def __init__(self, frame_shape: tuple[int, int, int], batch_size: int):
         self.frame_shape, self.batch_size = tuple(frame_shape), batch_size
-        self._frames, self._actions, self._rewards, self._endings, self._collisions = [], [], [], [], []
+        self._clear()
 
-    def start_episode(self, frame: np.ndarray) -> None:
-        self._record(frame, EPISODE_START, 0.0, RUNNING, False)
+    def _clear(self) -> None:
+        self._frames, self._actions, self._rewards, self._endings, self._collisions, self._allowed = \
+            [], [], [], [], [], []
+
+    def start_episode(self, frame: np.ndarray, allowed: int = ALL_MOVES) -> None:
+        """`allowed`: the frame's allowed moves as 4 bits (shield.mask_bits)."""
+        self._record(frame, EPISODE_START, 0.0, RUNNING, False, allowed)
 
     def add(self, action: int, reward: float, frame: np.ndarray, terminated: bool, truncated: bool,
-            collision: bool) -> None:
+            collision: bool, allowed: int = ALL_MOVES) -> None:
         self._record(frame, action, reward, TERMINATED if terminated else TRUNCATED if truncated else RUNNING,
-                     collision)
+                     collision, allowed)
 
-    def _record(self, frame, action, reward, ending, collision) -> None:
+    def _record(self, frame, action, reward, ending, collision, allowed) -> None:
         frame = np.asarray(frame)
         if frame.shape != self.frame_shape:
             raise ValueError(f"a frame is {self.frame_shape}, got {frame.shape}")
@@ -182,6 +188,7 @@ class TransitionBatcher:
         self._rewards.append(reward)
         self._endings.append(ending)
         self._collisions.append(collision)
+        self._allowed.append(allowed)
 
     def ready(self) -> bool:
         return len(self._actions) >= self.batch_size or (bool(self._endings) and self._endings[-1] != RUNNING)
@@ -190,8 +197,9 @@ class TransitionBatcher:
         frames = np.stack(self._frames) if self._frames else np.zeros((0,) + self.frame_shape, dtype=np.uint8)
         records = Records(pack_frames(frames), np.array(self._actions, dtype=np.int8),
                           np.array(self._rewards, dtype=np.float32), np.array(self._endings, dtype=np.uint8),
-                          np.array(self._collisions, dtype=bool), self.frame_shape)
-        self._frames, self._actions, self._rewards, self._endings, self._collisions = [], [], [], [], []
+                          np.array(self._collisions, dtype=bool), self.frame_shape,
+                          np.array(self._allowed, dtype=np.uint8))
+        self._clear()
         return records
 
 
@@ -227,11 +235,12 @@ class TransitionFeeder:
             self.lost_batches += max(sequence - expected, 0)
         self._next_sequence[actor_id] = sequence + 1
         frames = unpack_frames(records.frames, len(records), records.frame_shape)
+        allowed = np.full(len(records), ALL_MOVES, dtype=np.uint8) if records.allowed is None else records.allowed
         added = 0
         for k in range(len(records)):
             action = int(records.actions[k])
             if action == EPISODE_START:
-                self.replay.start_episode(slot, frames[k])
+                self.replay.start_episode(slot, frames[k], allowed=int(allowed[k]))
                 self._in_episode[actor_id] = True
                 continue
             if not self._in_episode.get(actor_id, False):
@@ -239,7 +248,7 @@ class TransitionFeeder:
                 continue
             ending = int(records.endings[k])
             self.replay.add(slot, action, float(records.rewards[k]), frames[k], ending == TERMINATED,
-                            ending == TRUNCATED, action, bool(records.collisions[k]))
+                            ending == TRUNCATED, action, bool(records.collisions[k]), int(allowed[k]))
             self._in_episode[actor_id] = ending == RUNNING
             added += 1
         return added
@@ -250,8 +259,12 @@ class TransitionFeeder:
             raise PolicyError(f"transition frames are {shape}, this trainer stores {tuple(self.replay.frame_shape)}")
         lengths = {"rewards": len(records.rewards), "endings": len(records.endings),
                    "collisions": len(records.collisions)}
+        if records.allowed is not None:
+            lengths["allowed"] = len(records.allowed)
         if any(length != n for length in lengths.values()):
             raise PolicyError(f"a transition batch of {n} actions has {lengths}")
+        if records.allowed is not None and not np.all((records.allowed >= 1) & (records.allowed <= ALL_MOVES)):
+            raise PolicyError(f"transition allowed moves must be 4 bits with one set at least (1..{ALL_MOVES})")
         if records.frames.size != n * ((int(np.prod(shape)) + 7) // 8):
             raise PolicyError(f"a transition batch of {n} records carries {records.frames.size} frame bytes")
         if not np.all((records.actions >= EPISODE_START) & (records.actions < ACTIONS)):

@@ -63,7 +63,8 @@ def batch_records(msg: TransitionBatch):
     return Records(np.frombuffer(msg.frames, dtype=np.uint8), np.frombuffer(msg.actions, dtype=np.int8),
                    np.frombuffer(msg.rewards, dtype=np.float32), np.frombuffer(msg.endings, dtype=np.uint8),
                    np.array(msg.collisions, dtype=bool),
-                   (int(msg.frame_channels), int(msg.frame_height), int(msg.frame_width)))
+                   (int(msg.frame_channels), int(msg.frame_height), int(msg.frame_width)),
+                   np.frombuffer(msg.allowed, dtype=np.uint8) if len(msg.allowed) else None)  # none sent: all
 
 
 class TrainerNode(Node):

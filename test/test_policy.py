@@ -3,6 +3,7 @@ policy server's checks, frame stacks and masking, transition batches into the re
 and the mapper driver."""
 from __future__ import annotations
 
+import dataclasses
 import io
 
 import numpy as np
@@ -155,18 +156,18 @@ def test_the_refused_move_is_never_chosen_again():
 
 # -------------------------------------------------------------------------------------------------- transitions
 def episodes(rng, steps: int, actors: int = 2):
-    """(actor, kind, arguments) events of interleaved random episodes."""
+    """(actor, kind, arguments) events of interleaved random episodes; every frame with random allowed moves."""
     running = [False] * actors
     for _ in range(steps):
         actor = int(rng.integers(actors))
         if not running[actor]:
             running[actor] = True
-            yield actor, "start", (random_frame(rng),)
+            yield actor, "start", (random_frame(rng), int(rng.integers(1, 16)))
             continue
         terminated, truncated = bool(rng.random() < 0.05), bool(rng.random() < 0.03)
         action = int(rng.integers(4))
         yield actor, "add", (action, float(rng.normal()), random_frame(rng), terminated, truncated and not terminated,
-                             bool(rng.random() < 0.2))
+                             bool(rng.random() < 0.2), int(rng.integers(1, 16)))
         running[actor] = not (terminated or truncated)
 
 
@@ -195,10 +196,11 @@ def test_batches_write_the_replay_exactly_as_direct_writes_do():
     for actor, kind, arguments in episodes(rng, 400):
         sender = (10, 20)[actor]
         if kind == "start":
-            waiting[sender].append(lambda slot, f=arguments[0]: direct.start_episode(slot, f))
+            waiting[sender].append(lambda slot, a=arguments: direct.start_episode(slot, a[0], allowed=a[1]))
             batchers[sender].start_episode(*arguments)
         else:
-            waiting[sender].append(lambda slot, a=arguments: direct.add(slot, a[0], a[1], a[2], a[3], a[4], a[0], a[5]))
+            waiting[sender].append(lambda slot, a=arguments: direct.add(slot, a[0], a[1], a[2], a[3], a[4], a[0], a[5],
+                                                                        a[6]))
             batchers[sender].add(*arguments)
         if batchers[sender].ready():
             deliver(sender)
@@ -229,6 +231,31 @@ def test_a_lost_batch_skips_to_the_next_episode_and_extra_senders_are_refused():
     feeder.feed(1, 0, TransitionBatcher(FRAME, 1).take())
     with pytest.raises(PolicyError, match="actor 2 refused: this trainer takes 2 actors"):
         feeder.feed(2, 0, TransitionBatcher(FRAME, 1).take())
+
+
+@pytest.mark.parametrize("change, error", [
+    ({"allowed": np.array([15, 15], dtype=np.uint8)}, "a transition batch of 3 actions has .*'allowed': 2"),
+    ({"allowed": np.array([15, 0, 15], dtype=np.uint8)}, "allowed moves must be 4 bits with one set at least"),
+    ({"allowed": np.array([15, 16, 15], dtype=np.uint8)}, "allowed moves must be 4 bits"),
+    ({"rewards": np.array([0, np.nan, 0], dtype=np.float32)}, "rewards finite"),
+    ({"actions": np.array([-1, 4, 0], dtype=np.int8)}, "actions must be -1"),
+    ({"frames": np.zeros((3, 5), dtype=np.uint8)}, "carries 15 frame bytes"),
+], ids=["allowed-length", "allowed-none", "allowed-bits", "reward-nan", "action", "frames"])
+def test_a_malformed_transition_batch_is_refused_whole(change, error):
+    rng = np.random.default_rng(7)
+    fed = replay()
+    batcher = TransitionBatcher(FRAME, batch_size=3)
+    batcher.start_episode(random_frame(rng), allowed=0b0111)
+    batcher.add(1, 0.5, random_frame(rng), False, False, False, allowed=0b1011)
+    batcher.add(2, 0.5, random_frame(rng), False, False, True, allowed=0b1101)
+    records = batcher.take()
+    with pytest.raises(PolicyError, match=error):
+        TransitionFeeder(fed).feed(0, 0, dataclasses.replace(records, **change))
+    untouched = replay().state_dict()
+    for key, value in fed.state_dict().items():  # nothing of the batch was written
+        np.testing.assert_array_equal(value, untouched[key], err_msg=key)
+    assert TransitionFeeder(fed).feed(0, 0, records) == 2
+    np.testing.assert_array_equal(fed.state_dict()["slot_allowed"][:3], [0b0111, 0b1011, 0b1101])
 
 
 # ---------------------------------------------------------------------------------------------------- training

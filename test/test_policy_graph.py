@@ -249,6 +249,9 @@ def test_four_processes_learn_over_ros_lose_nothing_and_exit_cleanly(start_node,
     actor = processes.pop()
     assert actor.stop(signal.SIGINT, timeout=3.0) <= 3.0 and actor.proc.returncode == 0, actor.output()
     assert {b.actor_id for b in batches} == {0} and [b.sequence for b in batches] == list(range(len(batches)))
+    allowed = np.concatenate([np.frombuffer(b.allowed, dtype=np.uint8) for b in batches])
+    assert len(allowed) == sum(len(b.actions) for b in batches) and ((allowed >= 1) & (allowed <= 15)).all()
+    assert (allowed != 15).any(), "the shield's masks do not reach the trainer"
     wait_until(lambda: list(progress[-1].next_sequences) == [len(batches)], TIMEOUT_S, "every batch taken",
                spin_node=ros, process=processes[1])
     last = progress[-1]

@@ -18,3 +18,5 @@ int8[] actions                   # -1: an episode's first frame; else the move (
 float32[] rewards                # reward of that move (0 at an episode's first frame)
 uint8[] endings                  # RUNNING, TERMINATED or TRUNCATED after that move
 bool[] collisions                # whether the mapper refused that move (the frame's collision flag)
+uint8[] allowed                  # the moves allowed after that frame, 4 bits (bit k: move k; 15: all), the
+                                 # shield's and the refused move's: the learner's target chooses among them
