@@ -20,7 +20,7 @@ def test_the_demo_explores_a_real_map_over_ros_and_records_it(tmp_path):
     # the explore goal's result says which steps a global plan flew: the trajectory colours them
     segments = summary["planned_segments"]
     assert segments and all(1 <= first <= last <= 150 and kind in ("best-position", "home")
-                            for first, last, kind in segments)  # three best-position runs on this map, seed 0
+                            for first, last, kind in segments)  # the shipped model needs the planner here (2 runs, 100 k model)
     assert summary["bag_topics"]["/action"]["count"] == 150
     # every process of the launch files, each stopped cleanly once the mission had ended
     assert summary["exit_codes"] == {"recorder_node": 0, "mapper_node": 0, "policy_server_node": 0,
