@@ -17,10 +17,11 @@ def test_the_demo_explores_a_real_map_over_ros_and_records_it(tmp_path):
     assert summary["steps"] == 150 and summary["mission"] == "step_budget"
     assert 0.0 < summary["final_coverage"] <= 1.0 and summary["bag_healthy"]
     assert summary["bag_topics"]["/step_result"]["count"] >= 151
-    # the explore goal's result says which steps a global plan flew: the trajectory colours them
+    # the explore goal's result says which steps a global plan flew: the trajectory colours them (the shipped model
+    # needs the planner on this map: two runs with the 100 k-step model)
     segments = summary["planned_segments"]
     assert segments and all(1 <= first <= last <= 150 and kind in ("best-position", "home")
-                            for first, last, kind in segments)  # the shipped model needs the planner here (2 runs, 100 k model)
+                            for first, last, kind in segments)
     assert summary["bag_topics"]["/action"]["count"] == 150
     # every process of the launch files, each stopped cleanly once the mission had ended
     assert summary["exit_codes"] == {"recorder_node": 0, "mapper_node": 0, "policy_server_node": 0,
