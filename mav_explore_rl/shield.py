@@ -7,8 +7,11 @@ centre distance is close to the true distance to a wall's edge (the planners' al
 space does not block (the ESDF is positive there). The policy learns where to go, not what it can already
 see: a blocked move is masked at acting time, in training and in missions, and in the bootstrap target. Only
 the submap and the robot's pose are needed, so the shield works the same in-process and over ROS, and its cost
-does not depend on the map's size. When every move is blocked (a tight spot the robot was accepted into) none
-is masked: the mapper, which checks the true world, decides.
+does not depend on the map's size. A robot already closer than the clearance to a known obstacle (known walls
+are thicker than true ones: the mapper accepts it there) may leave by a move that ends with more clearance and
+never comes closer on the way, as the planners' escape rule lets it (lattice.py); without that, every move was
+blocked there, none was masked, and such spots gave two thirds of the DQN's collisions in missions. When every
+move is still blocked none is masked: the mapper, which checks the true world, decides.
 """
 from __future__ import annotations
 
@@ -29,8 +32,13 @@ def allowed_moves(esdf: np.ndarray, origin: tuple[float, float], resolution: flo
     `esdf` (rows = y, the corner of cell (0, 0) at `origin`)."""
     x, y = position[0] - origin[0], position[1] - origin[1]
     samples = int(math.ceil(step / SAMPLE_EVERY_M)) + 1
-    allowed = np.array([path_clearance(esdf, resolution, x, y, x + dx * step, y + dy * step, samples)
-                        >= needed_clearance for dx, dy in ACTION_DIRECTIONS])
+    here = path_clearance(esdf, resolution, x, y, x, y, 1)
+    allowed = np.zeros(4, dtype=bool)
+    for a, (dx, dy) in enumerate(ACTION_DIRECTIONS):
+        ex, ey = x + dx * step, y + dy * step
+        on_the_way = path_clearance(esdf, resolution, x, y, ex, ey, samples)
+        allowed[a] = on_the_way >= needed_clearance or (  # or an escape from a tight spot (module docstring)
+            here < needed_clearance and on_the_way >= here and path_clearance(esdf, resolution, ex, ey, ex, ey, 1) > here)
     return allowed if allowed.any() else ALL_ALLOWED.copy()
 
 

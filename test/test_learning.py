@@ -17,7 +17,7 @@ from mav_explore_rl.evaluation import interval, random_factory, run_episodes, ev
 from mav_explore_rl.learner import DQNLearner, LearnerConfig, allowed_actions
 from mav_explore_rl.networks import network_input
 from mav_explore_rl.replay import ReplayBuffer
-from mav_explore_rl.shield import allowed_from_output, mask_bits
+from mav_explore_rl.shield import allowed_from_output, allowed_moves, mask_bits
 from mav_explore_rl.peers import load_peer
 from mav_explore_rl.training import RunConfig, Trainer, load_checkpoint, load_learner_config, preset_path, \
     saved_run_config
@@ -95,6 +95,17 @@ def test_the_shield_never_allows_a_move_the_known_map_shows_blocked_and_cuts_col
                 _, info = env.reset()
         results[shield] = collisions
     assert results[False] >= 20 and results[True] * 5 <= results[False], results
+
+
+def test_the_shield_lets_a_robot_closer_than_its_clearance_leave_only_by_moving_away():
+    """0.25 m from a wall (the mapper accepts the robot there: known walls are thicker than true ones) every move
+    keeps less than 0.3 m; only the move that gains clearance and never loses any on the way is allowed (before,
+    all four were blocked, so none was masked and the policy could fly into the wall)."""
+    resolution = 0.2
+    esdf = np.tile((np.arange(40) + 0.5) * resolution, (40, 1)).astype(np.float32)  # a wall along x = 0
+    allowed = allowed_moves(esdf, (0.0, 0.0), resolution, (0.25, 4.0), 0.3)
+    assert allowed.tolist() == [False, False, True, False]  # up, down, right (away), left
+    assert allowed_moves(esdf, (0.0, 0.0), resolution, (2.0, 4.0), 0.3).all()  # clear of it: every move
 
 
 def test_the_shield_works_from_the_submap_alone():
