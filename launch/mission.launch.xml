@@ -29,6 +29,10 @@
       <param name="global_planner" value="$(var planner)"/>
       <param name="max_steps" value="$(var max_steps)"/>
       <param name="start_on_launch" value="$(var start_on_launch)"/>
+      <!-- The three nodes start together and the mapper answers its first reset only once it has imported its
+           libraries and built its world: on the loaded 2-core VM, the first run from a fresh clone took more than
+           the node's default 10 s, and the start_on_launch mission ended before it began. -->
+      <param name="timeout" value="60.0"/>
     </node>
   </group>
 </launch>
