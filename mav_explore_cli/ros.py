@@ -10,7 +10,7 @@ clients with the ros2 CLI's argument order, so that a ROS user's habits carry ov
 Values are YAML ("{max_steps: 100}"). A name that is not on the graph is refused with the names that are (exit
 code 1), once it has not appeared within --timeout seconds. echo and hz wait as long for the topic's publishers and
 subscribe with the QoS they offer (a latched map is then received by a late joiner). A list looks at the graph for
---spin-time seconds (a new process needs about a second or two to discover the graph).
+--spin-time seconds (5: a new process needs a few seconds to discover the graph).
 """
 from __future__ import annotations
 
@@ -24,7 +24,9 @@ from contextlib import contextmanager
 
 import yaml
 
-SPIN_TIME_S = 2.0
+# A new process discovers the other participants one by one: the three nodes of mission.launch.xml took up to
+# 3.6 s on the loaded 2-core VM (5 of 8 tries over 2 s, so 2 s listed some of them only).
+SPIN_TIME_S = 5.0
 LOOKUP_TIMEOUT_S = 10.0
 TRUNCATE_LENGTH = 128  # array elements printed, as ros2 topic echo prints them
 # Services every node has (parameters) and those that make up an action: not what a user calls by hand.

@@ -143,7 +143,7 @@ def test_rates_are_reported_as_ros2_topic_hz_does():
 def test_topics_nodes_and_parameters_as_ros2_shows_them(start_node, ros, mapper):
     start_node("explore_node", ["-p", "agent:=frontier"])
     listed, nodes, info, world, explore_parameters, read_only, services, actions = run_all(
-        command("topic", "list", "-t", "--spin-time", "5"), command("node", "list", "--spin-time", "5"),
+        command("topic", "list", "-t", "--spin-time", "5"), command("node", "list"),  # the default spin time
         command("topic", "info", "/step_result", "-v"), command("param", "get", "/mapper_node", "world"),
         command("param", "list", "explore_node"), command("param", "set", "/mapper_node", "mode", "live"),
         command("service", "list", "--spin-time", "5"), command("action", "list", "--spin-time", "5"))
