@@ -80,6 +80,30 @@ def shielded_moves(output: StepOutput, shield: bool = True) -> np.ndarray:
     return allowed_from_output(output, SHIELD_CLEARANCE_M) if shield else ALL_ALLOWED.copy()
 
 
+class RefusedMoves:
+    """The moves the mapper refused, by where they were tried from: masked whenever the robot is there again.
+    The shield sees the known map only, so a move it allows can still collide (an obstacle within the margin the
+    mapper adds to the radius, or one not seen yet); masked for the next step alone, a greedy policy flew two
+    such moves in turn for a whole mission (aws_small_warehouse_002: 2,986 collisions in 3,000 steps). A
+    refused move leaves the robot where it was, so the answer's pose is where the move was tried from."""
+
+    def __init__(self):
+        self._refused: set[tuple[int, int, int]] = set()
+
+    @staticmethod
+    def _key(pose, action: int) -> tuple[int, int, int]:
+        return round(pose[0] / 0.05), round(pose[1] / 0.05), action  # within 5 cm: the same place
+
+    def observe(self, output: StepOutput, move: Move | None) -> None:
+        if move is not None and output.collision:
+            self._refused.add(self._key(output.pose, move.action))
+
+    def mask(self, allowed: np.ndarray, pose) -> np.ndarray:
+        """`allowed` less the moves refused from `pose`; `allowed` itself when that leaves none."""
+        kept = np.array([bool(ok) and self._key(pose, a) not in self._refused for a, ok in enumerate(allowed)])
+        return kept if kept.any() else allowed
+
+
 class DQNAgent:
     name = "dqn"
 
@@ -93,6 +117,7 @@ class DQNAgent:
         self.shield = shield
         self.stopped = ""
         self._last_action, self._collision = -1, False
+        self.refused = RefusedMoves()
 
     def observe(self, output: StepOutput, move: Move | None) -> None:
         self._last_action = -1 if move is None else move.action
@@ -100,7 +125,8 @@ class DQNAgent:
         size = output.esdf.shape[0]
         self._observation = self.server.observe(0, output.esdf, output.occupancy, size, size, output.max_distance,
                                                 self._last_action, self._collision)
-        self._allowed = shielded_moves(output, self.shield)
+        self.refused.observe(output, move)
+        self._allowed = self.refused.mask(shielded_moves(output, self.shield), output.pose)
 
     def act(self, known_map, position) -> Move:
         from mav_explore_rl.policy import PolicyError

@@ -38,7 +38,7 @@ from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper import interface as mapper_names
 from mav_explore_mapper.interface import FRAME_ID
 from mav_explore_mapper.ros_messages import local_map_message, pose_message, step_output_from_message
-from mav_explore_planning.agents import AGENTS, DQN_MOVE_M, make_agent, shielded_moves
+from mav_explore_planning.agents import AGENTS, DQN_MOVE_M, RefusedMoves, make_agent, shielded_moves
 from mav_explore_planning.frontiers import frontier_mask
 from mav_explore_planning.lattice import Move, moved
 from mav_explore_planning.mission import FlownMove, Mission, MissionConfig, SubmapMosaic
@@ -62,14 +62,17 @@ class ServerAgent:
         self.transport, self.service, self.actor_id = transport, service, actor_id
         self.stopped = ""
         self._asked = False
+        self.refused = RefusedMoves()
 
     def observe(self, output, move: Move | None) -> None:
         self._output, self._move = output, move
+        self.refused.observe(output, move)
 
     def act(self, known_map, position) -> Move:
         request = GetAction.Request(actor_id=self.actor_id, last_action=-1 if self._move is None else self._move.action,
                                     collision=bool(self._output.collision) and self._move is not None,
-                                    allowed_moves=mask_bits(shielded_moves(self._output)))
+                                    allowed_moves=mask_bits(self.refused.mask(shielded_moves(self._output),
+                                                                              self._output.pose)))
         request.submap = local_map_message(self._output, Header(frame_id=FRAME_ID))
         # The first request waits longer: a policy server started beside this node may still be loading torch.
         response = self.transport.call(GetAction, self.service, request,

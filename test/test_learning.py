@@ -6,12 +6,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import ros2_run_path
+from conftest import MAPS, ros2_run_path
+import mav_explore_rl
 from mav_explore_rl.env import ENV_PRESETS, MavExploreEnv
 from mav_explore_rl.evaluation import interval, random_factory, run_episodes, eval_episodes, summarise
 from mav_explore_rl.learner import DQNLearner, LearnerConfig, allowed_actions
@@ -215,3 +217,25 @@ def test_the_mission_s_dqn_agent_never_flies_a_move_the_shield_masks():
         masked += int((~allowed).sum())
         output = mapper.step(move.action)
     assert masked > 0, "the episode must have met walls for the test to mean anything"
+
+
+def test_the_mission_s_dqn_agent_never_tries_again_a_move_refused_from_where_it_stands():
+    """A move the shield allows can still collide (an obstacle within the mapper's margin); the shipped policy,
+    masked for one step only, flew two such moves in turn from spawn 0 of aws_small_warehouse_002 (2,986
+    collisions in 3,000 steps). Remembered by place, each is refused once."""
+    from mav_explore_mapper.simulation import SimulatedMapper
+    from mav_explore_mapper.worlds import make_world
+    from mav_explore_planning.agents import DQNAgent
+    from mav_explore_rl.policy import load_policy
+    agent = DQNAgent(load_policy(Path(mav_explore_rl.__file__).parent / "models" / "dqn.pt"))
+    mapper = SimulatedMapper()
+    output, move, tried = mapper.reset(0, make_world(f"map:{MAPS}/aws_small_warehouse_002/map.yaml")), None, set()
+    for _ in range(200):
+        agent.observe(output, move)
+        move = agent.act(None, output.pose[:2])
+        output = mapper.step(move.action)
+        if output.collision:
+            place = (round(output.pose[0] / 0.05), round(output.pose[1] / 0.05), move.action)
+            assert place not in tried, f"move {move.action} refused again from {output.pose[:2]}"
+            tried.add(place)
+    assert tried, "the trap must have been met for the test to mean anything"
