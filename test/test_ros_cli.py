@@ -45,7 +45,11 @@ class Background:
     def __init__(self, tmp_path, *args: str):
         self.out, self.err = tmp_path / f"out-{time.monotonic_ns()}", tmp_path / f"err-{time.monotonic_ns()}"
         with open(self.out, "w") as out, open(self.err, "w") as err:
-            self.proc = subprocess.Popen(command(*args), stdout=out, stderr=err, text=True)
+            # Started as a terminal starts a command, so that SIGINT is a user's Ctrl-C: this test process's own
+            # SIGINT disposition is not the user's (a CI job started with `&` ignores it, and rclpy's init and
+            # shutdown replace and restore it), and a command that inherits "ignored" never sees the Ctrl-C.
+            self.proc = subprocess.Popen(command(*args), stdout=out, stderr=err, text=True,
+                                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     def output(self) -> str:
         return self.out.read_text()
