@@ -51,6 +51,8 @@ $(VENV)/.package-stamp: $(VENV)/.msgs-stamp $(PACKAGE_SOURCES)
 	rm -rf build/lib  # setuptools builds here and would install modules since deleted from the sources
 	$(VPY) -m pip install --quiet --no-deps --no-build-isolation .
 	$(VPY) -c 'from mav_explore_planning.evaluation import warm_up; warm_up()'  # numba's kernels compiled once, here
+	$(VPY) -c 'from mav_explore_rl.env import MavExploreEnv; MavExploreEnv(world="rooms:seed=0,width=12,height=8", \
+	    denoiser=None).reset(seed=0)'  # and the frontier shaping's
 	mkdir -p $(VENV)/lib/mav_explore
 	for exe in $$($(VPY) -c 'from importlib.metadata import distribution; \
 	        print(" ".join(e.name for e in distribution("mav_explore").entry_points if e.group == "console_scripts"))'); do \

@@ -11,8 +11,10 @@ Two sets of rules (EnvConfig, ENV_PRESETS):
 - `default`: rewards in the loss's scale and nothing that depends on a counter the agent cannot see. Discovery
   as in the thesis (a discovering step earns a median +0.29), a collision -1, a step without discoveries a
   constant -0.01; the idle and collision limits end the episode as a truncation (bootstrapped, like the step
-  budget), so no value depends on how long the robot has idled; and the shield masks every move the known map
-  already shows blocked (mav_explore_rl.shield). Under the thesis' rules a collision was 70 median discoveries
+  budget), so no value depends on how long the robot has idled; the shield masks every move the known map
+  already shows blocked (mav_explore_rl.shield); and a step earns 0.1 per metre it brings the robot closer to
+  the nearest frontier of its submap, and costs as much per metre away (mav_explore_rl.shaping), so that the
+  steps toward a door out of an explored room are told from the steps into its corner. Under the thesis' rules a collision was 70 median discoveries
   and the idle penalty reached -3 a step: the mean reward per step was negative and Huber losses nearly L1.
 
 `info["allowed"]` holds the four moves the policy may choose: the shield's (all four without it), less the move
@@ -57,6 +59,9 @@ class EnvConfig:
     # The mission's regime: after this many steps in a row without discoveries the global planner (best-position)
     # flies the robot on and the policy goes on from where it lands (0: never; missions hand over after 10).
     handover_steps: int = 0
+    # Reward per metre that a step brings the robot closer to the nearest frontier, and cost per metre away
+    # (mav_explore_rl.shaping; 0: none, as in the thesis). 0.1: a 0.5 m step toward it earns 5 idle penalties.
+    frontier_shaping: float = 0.1
 
     def __post_init__(self) -> None:
         """Refuse values no episode can be run with, naming the field."""
@@ -66,13 +71,14 @@ class EnvConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"EnvConfig.{name} must be a whole number >= {low}, got {value!r}")
-        for name in ("reward_scale", "collision_reward", "idle_penalty", "wall_threshold", "shield_clearance"):
+        for name in ("reward_scale", "collision_reward", "idle_penalty", "wall_threshold", "shield_clearance",
+                     "frontier_shaping"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"EnvConfig.{name} must be a finite number, got {value!r}")
         if self.reward_scale <= 0:
             raise ValueError(f"EnvConfig.reward_scale must be > 0, got {self.reward_scale}")
-        for name in ("idle_penalty", "shield_clearance"):
+        for name in ("idle_penalty", "shield_clearance", "frontier_shaping"):
             if getattr(self, name) < 0:
                 raise ValueError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.wall_threshold <= 255:
@@ -82,7 +88,7 @@ class EnvConfig:
 ENV_PRESETS = {
     "default": EnvConfig(),
     "thesis": EnvConfig(collision_reward=-20.0, idle_penalty=0.1, idle_penalty_grows=True, limits_terminate=True,
-                        world_change_steps=10_000, shield=False),
+                        world_change_steps=10_000, shield=False, frontier_shaping=0.0),
 }
 
 
@@ -96,6 +102,19 @@ def env_rules(rules: str, changes: dict[str, Any] | None = None) -> EnvConfig:
     if unknown:
         raise ValueError(f"unknown environment settings {unknown} (known: {', '.join(sorted(known))})")
     return dataclasses.replace(ENV_PRESETS[rules], **(changes or {}))
+
+
+def saved_env_changes(rules: str, saved: dict) -> dict[str, Any]:
+    """The changes from preset `rules` that reproduce the rules a run was trained under, from what its folder
+    saved: every EnvConfig field (`env_config`), authoritative even where the preset changed since; runs saved
+    before that kept only their `env_changes`, and trained without the frontier shaping (it came with
+    `env_config`)."""
+    preset = env_rules(rules)
+    if "env_config" in saved:
+        fields = {f.name for f in dataclasses.fields(EnvConfig)}
+        return {k: v for k, v in saved["env_config"].items() if k in fields and v != getattr(preset, k)}
+    legacy = {"frontier_shaping": 0.0} if preset.frontier_shaping else {}
+    return {**legacy, **(saved.get("env_changes") or {})}
 
 
 def parse_env_change(text: str) -> tuple[str, Any]:
@@ -134,20 +153,34 @@ class EpisodeRules:
         self.config = config
         self.reset()
 
-    def reset(self) -> None:
+    def reset(self, output: StepOutput | None = None) -> None:
+        """A new episode; `output`, its first answer, is needed for the frontier shaping only."""
         self.steps = self.idle_steps = self.collisions_in_a_row = 0
+        self.frontier_distance = self._frontier_distance(output)
 
-    def handed_over(self, steps: int) -> None:
-        """`steps` flown by the global planner: they count toward the budget; the robot is no longer stuck."""
+    def _frontier_distance(self, output: StepOutput | None) -> float:
+        if not self.config.frontier_shaping or output is None:
+            return 0.0
+        from mav_explore_rl.shaping import frontier_distance  # numba: compiled only where shaping is on
+        return frontier_distance(output, self.config.shield_clearance)
+
+    def handed_over(self, steps: int, output: StepOutput | None = None) -> None:
+        """`steps` flown by the global planner, ending at answer `output`: they count toward the budget; the
+        robot is no longer stuck; the shaping goes on from where they ended (the planner's way is not the
+        policy's)."""
         self.steps += steps
         self.idle_steps = self.collisions_in_a_row = 0
+        self.frontier_distance = self._frontier_distance(output)
 
-    def step(self, new_voxels: int, collision: bool) -> tuple[float, bool, bool]:
-        """(reward, terminated, truncated) of one step."""
+    def step(self, new_voxels: int, collision: bool, output: StepOutput | None = None) -> tuple[float, bool, bool]:
+        """(reward, terminated, truncated) of one step; `output`, its (last) answer, for the frontier shaping."""
         self.steps += 1
         self.idle_steps = 0 if new_voxels > 0 else self.idle_steps + 1
         self.collisions_in_a_row = self.collisions_in_a_row + 1 if collision else 0
         reward = step_reward(self.config, new_voxels, collision, self.idle_steps)
+        if self.config.frontier_shaping:
+            distance, self.frontier_distance = self.frontier_distance, self._frontier_distance(output)
+            reward += self.config.frontier_shaping * (distance - self.frontier_distance)
         limit = (self.idle_steps >= self.config.max_idle_steps
                  or self.collisions_in_a_row > self.config.max_consecutive_collisions)
         terminated = limit and self.config.limits_terminate
@@ -231,7 +264,7 @@ class MavExploreEnv(gym.Env):
         world = (options or {}).get("world") or self._next_world(force_new=seed is not None)
         output = self.transport.reset(int(self.np_random.integers(2**31 - 1)), world)
         self._episode_world = world
-        self.rules.reset()
+        self.rules.reset(output)
         self._history = [(output.pose[0], output.pose[1], output.new_voxels)]
         if self.config.handover_steps:  # imported here: the planners cost 0.7 s (numba) that few need
             from mav_explore_planning.planners import BestPositionPlanner, planning_clearance
@@ -248,12 +281,13 @@ class MavExploreEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         output = self.transport.step(int(action))
         self._world_steps += 1
-        reward, terminated, truncated = self.rules.step(output.new_voxels, output.collision)
+        reward, terminated, truncated = self.rules.step(output.new_voxels, output.collision, output)
         self._last_action = int(action)
         self._last_output = output
         images = self._stack.push(self._frame(output))
-        self._history.append((output.pose[0], output.pose[1], output.new_voxels))
         planned = 0
+        if self.config.handover_steps:  # the best-position planner's memory of where the robot discovered what
+            self._history.append((output.pose[0], output.pose[1], output.new_voxels))
         if self.config.handover_steps and self.rules.idle_steps >= self.config.handover_steps and \
                 not (terminated or truncated):
             output, images, planned, explored = self._hand_over(output, images)
@@ -282,7 +316,7 @@ class MavExploreEnv(gym.Env):
                 break
         else:
             self._planner.arrived(self.transport.known_map(), plan, np.array(output.pose[:2]))
-        self.rules.handed_over(flown)
+        self.rules.handed_over(flown, output)
         return output, images, flown, False
 
     def _observation(self, images: np.ndarray, output: StepOutput):

@@ -126,7 +126,7 @@ def episodes_from_bag(path: str | Path, namespace: str = "", config: EnvConfig |
             continue  # recorded from the middle of an episode: its first observation is missing
         output = step_output_from_message(steps.pop(0)[-1])
         stack = FrameStack(config.frames, (2,) + output.esdf.shape)
-        rules.reset()
+        rules.reset(output)
         observations, taken, rewards, coverage = [stack.reset(frame(output))], [], [], [output.coverage]
         terminated = truncated = False
         for step, answers in steps.items():
@@ -136,7 +136,7 @@ def episodes_from_bag(path: str | Path, namespace: str = "", config: EnvConfig |
                 break
             output = step_output_from_message(answers[-1])
             reward, terminated, truncated = rules.step(sum(int(a.new_voxels) for a in answers),
-                                                       any(a.collision for a in answers))
+                                                       any(a.collision for a in answers), output)
             observations.append(stack.push(frame(output)))
             taken.append(actions[step])
             rewards.append(reward)

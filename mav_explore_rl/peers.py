@@ -10,6 +10,7 @@ by `evaluation.run_episodes` on the same unseen episodes and write evaluations.j
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from functools import partial
@@ -21,7 +22,7 @@ import torch
 from tqdm import tqdm
 
 from mav_explore_rl import evaluation
-from mav_explore_rl.env import MavExploreEnv, env_rules
+from mav_explore_rl.env import MavExploreEnv, env_rules, saved_env_changes
 from mav_explore_rl.networks import network_input, torso
 
 ALGOS = ("sb3-dqn", "sb3-ppo", "sb3-a2c")
@@ -102,7 +103,7 @@ def load_peer(folder: Path):
     from stable_baselines3 import A2C, DQN, PPO
     about = json.loads((Path(folder) / "peer.json").read_text())
     classes = {"sb3-dqn": DQN, "sb3-ppo": PPO, "sb3-a2c": A2C}
-    rules = env_rules(about["rules"], about.get("env_changes"))
+    rules = env_rules(about["rules"], saved_env_changes(about["rules"], about))
     return classes[about["algo"]].load(Path(folder) / "model.zip", device="cpu"), rules
 
 
@@ -133,6 +134,7 @@ def train_peer(algo: str, run, out: Path) -> dict:
     env.close()
     model.save(out / "model.zip")
     (out / "peer.json").write_text(json.dumps({"algo": algo, "rules": run.rules, "env_changes": run.env_changes,
+                                                  "env_config": dataclasses.asdict(run.env_config),
                                                   "world": run.world}))
     episodes = evaluation.eval_episodes(evaluation.kinds_of(run.world), run.eval_worlds, run.eval_spawns)
     results = evaluation.run_episodes(sb3_factory(model), episodes, run.env_config) if episodes else []

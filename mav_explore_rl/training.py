@@ -32,7 +32,7 @@ import yaml
 from tqdm import tqdm
 
 from mav_explore_rl import evaluation
-from mav_explore_rl.env import EnvConfig, MavExploreEnv, env_rules
+from mav_explore_rl.env import EnvConfig, MavExploreEnv, env_rules, saved_env_changes
 from mav_explore_rl.learner import DQNLearner, LearnerConfig
 from mav_explore_rl.replay import ReplayBuffer
 from mav_explore_rl.shield import mask_bits
@@ -126,11 +126,13 @@ def load_checkpoint(folder: Path) -> dict:
 
 
 def saved_run_config(saved: dict) -> RunConfig:
-    """The RunConfig a checkpoint holds; runs from before the environment's rules were a setting trained under
-    the thesis' rules, and their evaluation worlds (a list) are replaced by the current evaluation."""
+    """The RunConfig a checkpoint holds, with the environment rules it trained under (env.saved_env_changes);
+    runs from before the rules were a setting trained under the thesis' rules, and their evaluation worlds (a
+    list) are replaced by the current evaluation."""
     known = {f.name for f in dataclasses.fields(RunConfig)}
     kept = {k: v for k, v in saved.items() if k in known and not (k == "eval_worlds" and not isinstance(v, int))}
-    return RunConfig(**{"rules": "thesis", **kept})
+    kept = {"rules": "thesis", **kept}
+    return RunConfig(**{**kept, "env_changes": saved_env_changes(kept["rules"], saved)})
 
 
 def write_atomically(path: Path, save) -> None:
@@ -185,7 +187,8 @@ class Trainer:
         return self._writer
 
     def checkpoint(self) -> None:
-        state = {"learner": self.learner.state_dict(), "run": dataclasses.asdict(self.run_config),
+        run = {**dataclasses.asdict(self.run_config), "env_config": dataclasses.asdict(self.run_config.env_config)}
+        state = {"learner": self.learner.state_dict(), "run": run,
                  "episodes": self.episodes, "evaluations": self.evaluations}
         if self.run_config.save_replay:
             state["replay"] = self.replay.state_dict()

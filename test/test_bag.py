@@ -484,6 +484,7 @@ def test_a_recorded_live_mission_gives_back_the_actions_that_were_sent(start_nod
 
     from mav_explore_mapper.interface import LOCKSTEP_QOS
     from mav_explore_mapper.worlds import make_world
+    from mav_explore_mapper.ros_messages import step_output_from_message
     from mav_explore_rl.env import EnvConfig, EpisodeRules
     from mav_explore_rl.offline import episodes_from_bag
     width, height, corner_x, corner_y = LIVE_MAP
@@ -525,15 +526,18 @@ def test_a_recorded_live_mission_gives_back_the_actions_that_were_sent(start_nod
     # One step per command: the new voxels of all its answers (as recorded), a collision if any of them was one.
     reader = BagReader(tmp_path / "bag")
     recorded = list(reader.messages())
-    answers = {step_id: [] for step_id in range(1, LIVE_STEPS + 1)}
+    answers = {step_id: [] for step_id in range(LIVE_STEPS + 1)}
     for message in recorded:
         if message.topic == "/step_result":
             result = deserialize_message(message.data, StepResult)
-            if result.step_id and not result.error:
+            if not result.error:
                 answers[result.step_id].append(result)
+    first = answers.pop(0)[-1]  # the last scan before the first command: the episode's first observation
     assert all(len(a) >= SCANS_PER_STEP for a in answers.values()), {k: len(a) for k, a in answers.items()}
-    rules = EpisodeRules(config)
-    expected = [rules.step(sum(r.new_voxels for r in a), any(r.collision for r in a)) for a in answers.values()]
+    rules = EpisodeRules(config)  # the frontier shaping reads each step's last answer, from the first one on
+    rules.reset(step_output_from_message(first))
+    expected = [rules.step(sum(r.new_voxels for r in a), any(r.collision for r in a), step_output_from_message(a[-1]))
+                for a in answers.values()]
     np.testing.assert_allclose(episode.rewards, [reward for reward, _, _ in expected], rtol=1e-6)
     assert (episode.terminated, episode.truncated) == (False, True)  # by max_episode_steps, at the last step
     assert episode.observations.shape[0] == LIVE_STEPS + 1 and np.isnan(episode.coverage).all()

@@ -17,8 +17,9 @@ from conftest import MAPS, wait_until
 import mav_explore_rl  # noqa: F401  (registers MavExplore-v0)
 from mav_explore_mapper.client import MapperUnavailable
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
+from mav_explore_mapper.commands import StepOutput
 from mav_explore_mapper.config import MapperConfig
-from mav_explore_rl.env import ENV_PRESETS, EnvConfig, MavExploreEnv, step_reward
+from mav_explore_rl.env import ENV_PRESETS, EnvConfig, EpisodeRules, MavExploreEnv, step_reward
 from mav_explore_rl.preprocessing import FrameStack, colour_map, normalise_esdf, observation_frame, wall_level
 
 UP, DOWN, RIGHT, LEFT = range(4)
@@ -134,15 +135,16 @@ def test_idle_termination_and_truncation(small_room):
 
 def test_default_rules_truncate_at_the_limits_with_rewards_in_the_loss_scale(small_room):
     """The default rules: a collision costs -1 and a step without discoveries a constant -0.01, and the idle and
-    collision limits end the episode as a truncation (bootstrapped), never as a termination."""
-    env = MavExploreEnv(world=small_room, shield=False)  # without the shield the robot may hit the wall
+    collision limits end the episode as a truncation (bootstrapped), never as a termination. (The frontier
+    shaping, off here, has tests of its own.)"""
+    env = MavExploreEnv(world=small_room, shield=False, frontier_shaping=0.0)  # without the shield it may hit the wall
     env.reset(seed=1)
     rewards, infos, ends = run(env, [UP] * 40)
     assert ends[-1] == (False, True) and sum(info["collision"] for info in infos[-6:]) == 6
     for reward, info in zip(rewards, infos):
         expected = -1.0 if info["collision"] else info["new_voxels"] / 100.0
         assert reward == pytest.approx(expected - (0.01 if info["new_voxels"] == 0 else 0.0))
-    env = MavExploreEnv(world=small_room)
+    env = MavExploreEnv(world=small_room, frontier_shaping=0.0)
     env.reset(seed=2)
     rewards, infos, ends = run(env, [UP, DOWN, LEFT, RIGHT, RIGHT, LEFT, LEFT, RIGHT] * 3 + [LEFT, RIGHT] * 40)
     assert ends[-1] == (False, True) and [info["idle_steps"] for info in infos[-30:]] == list(range(1, 31))
@@ -153,7 +155,8 @@ def test_the_missions_hand_over_flies_the_planner_once_stuck_and_an_explored_wor
     """handover_steps: after 10 steps in a row without discoveries the best-position planner flies the robot on,
     within the same env step; its steps count toward the budget, its discoveries are not the policy's reward,
     and the policy goes on unstuck. With no reachable frontier left the episode terminates."""
-    env = MavExploreEnv(world="rooms:seed=3", handover_steps=10, max_episode_steps=400, denoiser=None)
+    env = MavExploreEnv(world="rooms:seed=3", handover_steps=10, max_episode_steps=400, denoiser=None,
+                        frontier_shaping=0.0)  # the rewards below: the idle penalty alone
     _, info = env.reset(seed=5)
     rewards, infos, ends = [], [], []
     while not ends or ends[-1] == (False, False):  # pace left and right, as a stuck policy does
@@ -174,6 +177,54 @@ def test_the_missions_hand_over_flies_the_planner_once_stuck_and_an_explored_wor
     explored.reset(seed=2)
     _, infos, ends = run(explored, [UP, DOWN, LEFT, RIGHT, RIGHT, LEFT, LEFT, RIGHT] * 3 + [LEFT, RIGHT] * 40)
     assert ends[-1] == (True, False) and infos[-1]["idle_steps"] == 10 and infos[-1]["planned_steps"] == 0
+
+
+def door_submap(door: bool, robot_cell=(80, 40)) -> StepOutput:
+    """A 128 x 128 submap of 0.2 m voxels: known free up to column 79, unknown beyond; a wall along column 50
+    with, if `door`, a 1.4 m door in rows 90..96; the robot at `robot_cell` (row, column) left of the wall."""
+    occupancy = np.full((128, 128), FREE, dtype=np.uint8)
+    occupancy[:, 80:] = UNKNOWN
+    occupancy[:, 50] = OCCUPIED
+    if door:
+        occupancy[90:97, 50] = FREE
+    free_distance = cv2.distanceTransform((occupancy != OCCUPIED).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    row, col = robot_cell
+    return StepOutput(step_id=1, esdf=(free_distance * 0.2).astype(np.float32), occupancy=occupancy,
+                      submap_origin=(0.0, 0.0), resolution=0.2, max_distance=2.0, new_voxels=0, collision=False,
+                      pose=((col + 0.5) * 0.2, (row + 0.5) * 0.2, 0.0), known_voxels=0, coverage=0.0)
+
+
+def test_the_frontier_distance_goes_through_the_door_and_keeps_the_clearance():
+    """The shaping's distance: the 4-connected path over known free voxels 0.3 m from the walls, to a voxel
+    within 1 m of a frontier. Here: 8 voxels right (column 48: column 49 is 0.2 m from the wall), 11 down
+    (row 91, the first row 0.4 m from the door's jamb), then 26 right to column 74 (5 voxels from the frontier
+    in column 79): 45 voxels, 9 m, where the straight way would be 34. A closed wall leaves none within half the
+    window: 12.8 m."""
+    from mav_explore_rl.shaping import frontier_distance
+    assert frontier_distance(door_submap(door=True), 0.3) == pytest.approx(45 * 0.2)
+    assert frontier_distance(door_submap(door=False), 0.3) == pytest.approx(64 * 0.2)
+    assert frontier_distance(door_submap(door=True, robot_cell=(60, 75)), 0.3) == 0.0  # within reach already
+
+
+def test_the_frontier_shaping_pays_the_distance_gained_and_adds_up_to_its_potential():
+    """frontier_shaping = w: each step's reward is the unshaped one plus w * (d before - d after), so over an
+    episode the shaping adds up to w * (d at the start - d at the end), whatever the path."""
+    from mav_explore_rl.shaping import frontier_distance
+    rules = EpisodeRules(EnvConfig(frontier_shaping=0.5))
+    rules.reset(door_submap(door=True))
+    reward, _, _ = rules.step(0, False, door_submap(door=True, robot_cell=(80, 48)))
+    assert reward == pytest.approx(-0.01 + 0.5 * 8 * 0.2)  # 8 voxels nearer, less the idle penalty
+    actions = [UP, UP, RIGHT, RIGHT, DOWN, LEFT] * 10 + [RIGHT] * 20
+    shaped = MavExploreEnv(world="rooms:seed=3", frontier_shaping=0.1)
+    plain = MavExploreEnv(world="rooms:seed=3", frontier_shaping=0.0)
+    shaped.reset(seed=4), plain.reset(seed=4)
+    start = frontier_distance(shaped._last_output, 0.3)
+    shaped_rewards, shaped_infos, _ = run(shaped, actions)
+    plain_rewards, plain_infos, _ = run(plain, actions)
+    assert [i["pose"].tolist() for i in shaped_infos] == [i["pose"].tolist() for i in plain_infos]
+    gained = np.subtract(shaped_rewards, plain_rewards)
+    assert np.count_nonzero(gained) > 10
+    assert gained.sum() == pytest.approx(0.1 * (start - frontier_distance(shaped._last_output, 0.3)))
 
 
 def test_worlds_change_on_schedule_and_seeds_fix_everything():

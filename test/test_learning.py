@@ -201,6 +201,18 @@ def test_train_algos_write_the_same_evaluation_schema(algo, tmp_path):
     assert rules == dataclasses.replace(ENV_PRESETS["default"], handover_steps=10, shield=False)
 
 
+def test_a_run_keeps_the_rules_it_trained_under_when_a_preset_changes(monkeypatch):
+    """A checkpoint (or peer.json) keeps every EnvConfig field: --resume and compare use the rules the run
+    trained under, not the preset's of today. Runs saved before that trained without the frontier shaping."""
+    trained = dataclasses.replace(ENV_PRESETS["default"], shield=False)
+    saved = {"rules": "default", "env_changes": {"shield": False}, "env_config": dataclasses.asdict(trained)}
+    monkeypatch.setitem(ENV_PRESETS, "default", dataclasses.replace(ENV_PRESETS["default"], frontier_shaping=0.5,
+                                                                     max_idle_steps=40))
+    assert saved_run_config(saved).env_config == trained
+    legacy = saved_run_config({"rules": "default", "env_changes": {"shield": False}}).env_config
+    assert (legacy.frontier_shaping, legacy.shield, legacy.max_idle_steps) == (0.0, False, 40)
+
+
 def test_the_mission_s_dqn_agent_never_flies_a_move_the_shield_masks():
     from mav_explore_mapper.simulation import SimulatedMapper
     from mav_explore_mapper.worlds import make_world
