@@ -14,11 +14,14 @@ Two sets of rules (EnvConfig, ENV_PRESETS):
   budget), so no value depends on how long the robot has idled; the shield masks every move the known map
   already shows blocked (mav_explore_rl.shield); and a step earns 0.1 per metre it brings the robot closer to
   the nearest frontier of its submap, and costs as much per metre away (mav_explore_rl.shaping), so that the
-  steps toward a door out of an explored room are told from the steps into its corner. Under the thesis' rules a collision was 70 median discoveries
-  and the idle penalty reached -3 a step: the mean reward per step was negative and Huber losses nearly L1.
+  steps toward a door out of an explored room are told from the steps into its corner; the move straight back
+  to the cell just left is masked (unless it is the only move allowed), since a greedy policy whose stacked
+  frames stop changing otherwise flies back and forth between two cells until the idle limit. Under the thesis'
+  rules a collision was 70 median discoveries and the idle penalty reached -3 a step: the mean reward per step
+  was negative and Huber losses nearly L1.
 
 `info["allowed"]` holds the four moves the policy may choose: the shield's (all four without it), less the move
-the mapper just refused.
+the mapper just refused, or else (no_reverse) less the move back.
 """
 from __future__ import annotations
 
@@ -33,7 +36,7 @@ import numpy as np
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.commands import ACTION_NAMES, StepOutput
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, DenoiseFn, FrameStack, observation_frame
-from mav_explore_rl.shield import ALL_ALLOWED, allowed_from_output
+from mav_explore_rl.shield import ALL_ALLOWED, allowed_from_output, without_reverse
 
 GENERATED_KINDS = ("primitives", "rooms", "maze", "forest")
 # What a world spec of several kinds draws from, each new world: "mixed" the thesis-like pair the presets were
@@ -62,6 +65,9 @@ class EnvConfig:
     # Reward per metre that a step brings the robot closer to the nearest frontier, and cost per metre away
     # (mav_explore_rl.shaping; 0: none, as in the thesis). 0.1: a 0.5 m step toward it earns 5 idle penalties.
     frontier_shaping: float = 0.1
+    # Mask the move back to where the robot just came from, unless no other move is allowed: a greedy policy
+    # whose stacked frames stop changing loops back and forth between two cells.
+    no_reverse: bool = True
 
     def __post_init__(self) -> None:
         """Refuse values no episode can be run with, naming the field."""
@@ -88,7 +94,8 @@ class EnvConfig:
 ENV_PRESETS = {
     "default": EnvConfig(),
     "thesis": EnvConfig(collision_reward=-20.0, idle_penalty=0.1, idle_penalty_grows=True, limits_terminate=True,
-                        world_change_steps=10_000, shield=False, frontier_shaping=0.0),
+                        world_change_steps=10_000, shield=False, frontier_shaping=0.0,
+                        no_reverse=False),
 }
 
 
@@ -104,17 +111,24 @@ def env_rules(rules: str, changes: dict[str, Any] | None = None) -> EnvConfig:
     return dataclasses.replace(ENV_PRESETS[rules], **(changes or {}))
 
 
+# Rules added to EnvConfig after runs were saved, with the value that reproduces what those runs trained under.
+# The frontier shaping came with saving `env_config`, so a run without `env_config` trained without it too.
+RULES_ADDED = {"frontier_shaping": 0.0, "no_reverse": False}
+
+
 def saved_env_changes(rules: str, saved: dict) -> dict[str, Any]:
     """The changes from preset `rules` that reproduce the rules a run was trained under, from what its folder
-    saved: every EnvConfig field (`env_config`), authoritative even where the preset changed since; runs saved
-    before that kept only their `env_changes`, and trained without the frontier shaping (it came with
-    `env_config`)."""
+    saved: every EnvConfig field (`env_config`), authoritative even where the preset changed since; a rule added
+    since (RULES_ADDED) takes its value from before it was added; runs saved before `env_config` kept only their
+    `env_changes`."""
     preset = env_rules(rules)
-    if "env_config" in saved:
-        fields = {f.name for f in dataclasses.fields(EnvConfig)}
-        return {k: v for k, v in saved["env_config"].items() if k in fields and v != getattr(preset, k)}
-    legacy = {"frontier_shaping": 0.0} if preset.frontier_shaping else {}
-    return {**legacy, **(saved.get("env_changes") or {})}
+    fields = {f.name for f in dataclasses.fields(EnvConfig)}
+    saved_config = saved.get("env_config") or {}
+    before = {k: v for k, v in RULES_ADDED.items() if k not in saved_config}
+    trained = {**before, **{k: v for k, v in saved_config.items() if k in fields}}
+    if "env_config" not in saved:
+        trained.update(saved.get("env_changes") or {})
+    return {k: v for k, v in trained.items() if v != getattr(preset, k)}
 
 
 def parse_env_change(text: str) -> tuple[str, Any]:
@@ -338,6 +352,8 @@ class MavExploreEnv(gym.Env):
             if not allowed.any():  # the shield blocks all but the refused move: the true world decides
                 allowed = ALL_ALLOWED.copy()
                 allowed[self._last_action] = False
+        elif self.config.no_reverse and self._last_action >= 0:
+            allowed = without_reverse(allowed, self._last_action)
         return allowed
 
     def _info(self, output: StepOutput, planned: int = 0) -> dict:

@@ -36,6 +36,7 @@ from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 from mav_explore_mapper.commands import ACTION_NAMES
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, FrameStack, observation_frame
 from mav_explore_rl.replay import ALL_MOVES, ReplayBuffer
+from mav_explore_rl.shield import without_reverse
 
 FORMAT = "mav_explore_dqn/1"  # what training.policy_checkpoint writes
 TORCH_ARCHIVE = b"PK\x03\x04"  # torch.save writes a zip archive: every model starts so
@@ -67,6 +68,7 @@ class LoadedPolicy:
     learner: object  # DQNLearner, its online network in evaluation mode
     version: int
     steps: int
+    no_reverse: bool = False  # trained with the move back masked (EnvConfig.no_reverse): served so too
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -126,7 +128,7 @@ def load_policy(source: bytes | str | Path, version: int = 0) -> LoadedPolicy:
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise PolicyError(f"policy checkpoint {where} does not fit its own network: {exc}") from exc
     learner.online.eval()
-    return LoadedPolicy(learner, int(version), int(state.get("steps", 0)))
+    return LoadedPolicy(learner, int(version), int(state.get("steps", 0)), bool(state.get("no_reverse", False)))
 
 
 # -------------------------------------------------------------------------------------------------- transitions
@@ -448,7 +450,8 @@ class PolicyServer:
 
     def act(self, observation: np.ndarray, last_action: int, collision: bool, allowed=None) -> Answer:
         """The greedy action on a checked (2 * frames, size, size) stack among the `allowed` moves ((4,) bool,
-        the shield's; all when None); the refused move is never chosen."""
+        the shield's; all when None); the refused move is never chosen, nor the move back for a policy trained
+        without it (unless it is the only one)."""
         from mav_explore_rl.learner import allowed_actions
         policy = self.policy  # one model for the whole request, whatever is swapped in meanwhile
         if policy is None:
@@ -457,6 +460,8 @@ class PolicyServer:
         q = learner.q_values(observation[None], [last_action], [collision], greedy=True)[0]
         mask = allowed_actions([last_action], [collision], None if allowed is None else [allowed],
                                learner.config.mask_refused)[0]
+        if policy.no_reverse and last_action >= 0 and not collision:
+            mask = without_reverse(mask, last_action)
         return Answer(int(np.where(mask, q, -np.inf).argmax()), q.astype(np.float32), policy.version)
 
 

@@ -48,6 +48,14 @@ def allowed_from_output(output, needed_clearance: float, step: float = 0.5) -> n
                          step)
 
 
+def without_reverse(allowed: np.ndarray, last_action: int) -> np.ndarray:
+    """`allowed` less the move opposite to `last_action` (up/down, right/left: actions 2k and 2k + 1), unless
+    that leaves none."""
+    kept = np.array(allowed, dtype=bool)
+    kept[last_action ^ 1] = False
+    return kept if kept.any() else np.array(allowed, dtype=bool)
+
+
 def mask_bits(allowed: np.ndarray) -> int:
     """(4,) bool -> an int of 4 bits (move a allowed: bit a set), as the replay memory stores it."""
     return int(np.dot(np.asarray(allowed, dtype=np.int64), 1 << np.arange(4)))

@@ -142,10 +142,11 @@ def write_atomically(path: Path, save) -> None:
     os.replace(temporary, path)
 
 
-def policy_checkpoint(learner: DQNLearner) -> dict:
-    """What a policy server needs: the online network, its config and input shape (a few MB)."""
+def policy_checkpoint(learner: DQNLearner, no_reverse: bool = False) -> dict:
+    """What a policy server needs: the online network, its config and input shape (a few MB), and whether it
+    was trained with the move back masked (EnvConfig.no_reverse), so that a mission masks it too."""
     return {"format": "mav_explore_dqn/1", "config": dataclasses.asdict(learner.config), "shape": learner.shape,
-            "online": learner.online.state_dict(), "steps": learner.steps}
+            "online": learner.online.state_dict(), "steps": learner.steps, "no_reverse": bool(no_reverse)}
 
 
 class Trainer:
@@ -193,7 +194,8 @@ class Trainer:
         if self.run_config.save_replay:
             state["replay"] = self.replay.state_dict()
         write_atomically(self.out / "checkpoint.pt", lambda p: torch.save(state, p))
-        write_atomically(self.out / "model.pt", lambda p: torch.save(policy_checkpoint(self.learner), p))
+        write_atomically(self.out / "model.pt", lambda p: torch.save(
+            policy_checkpoint(self.learner, self.run_config.env_config.no_reverse), p))
         write_atomically(self.out / "evaluations.json",
                          lambda p: p.write_text(json.dumps(self.evaluations, indent=1)))
 

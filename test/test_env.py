@@ -21,6 +21,7 @@ from mav_explore_mapper.commands import StepOutput
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_rl.env import ENV_PRESETS, EnvConfig, EpisodeRules, MavExploreEnv, step_reward
 from mav_explore_rl.preprocessing import FrameStack, colour_map, normalise_esdf, observation_frame, wall_level
+from mav_explore_rl.shield import without_reverse
 
 UP, DOWN, RIGHT, LEFT = range(4)
 FAKE_MAPPER = [sys.executable, str(Path(__file__).with_name("fake_mapper.py"))]
@@ -156,7 +157,7 @@ def test_the_missions_hand_over_flies_the_planner_once_stuck_and_an_explored_wor
     within the same env step; its steps count toward the budget, its discoveries are not the policy's reward,
     and the policy goes on unstuck. With no reachable frontier left the episode terminates."""
     env = MavExploreEnv(world="rooms:seed=3", handover_steps=10, max_episode_steps=400, denoiser=None,
-                        frontier_shaping=0.0)  # the rewards below: the idle penalty alone
+                        frontier_shaping=0.0, no_reverse=False)  # rewards: the idle penalty alone; pacing allowed
     _, info = env.reset(seed=5)
     rewards, infos, ends = [], [], []
     while not ends or ends[-1] == (False, False):  # pace left and right, as a stuck policy does
@@ -227,6 +228,29 @@ def test_the_frontier_shaping_pays_the_distance_gained_and_adds_up_to_its_potent
     assert gained.sum() == pytest.approx(0.1 * (start - frontier_distance(shaped._last_output, 0.3)))
 
 
+def test_no_reverse_masks_the_move_back_unless_it_is_the_only_one(small_room):
+    """no_reverse: after a move the opposite one is masked (with the shield's mask), but never the last allowed
+    move, and not after a refused move (the robot did not go anywhere to come back from)."""
+    assert without_reverse(np.ones(4, dtype=bool), UP).tolist() == [True, False, True, True]
+    assert without_reverse(np.array([True, True, False, False]), RIGHT).tolist() == [True, True, False, False]
+    assert without_reverse(np.array([False, False, True, False]), LEFT).tolist() == [False, False, True, False]
+    plain = MavExploreEnv(world=small_room, frontier_shaping=0.0, denoiser=None, no_reverse=False)
+    masked = MavExploreEnv(world=small_room, frontier_shaping=0.0, denoiser=None, no_reverse=True)
+    _, info = plain.reset(seed=2)
+    _, masked_info = masked.reset(seed=2)
+    assert masked_info["allowed"].tolist() == info["allowed"].tolist()
+    reverses = 0
+    for move in [UP, RIGHT, DOWN, DOWN, LEFT, LEFT, UP, UP, UP, UP]:
+        if not masked_info["allowed"][move]:
+            continue
+        _, _, _, _, info = plain.step(move)
+        _, _, _, _, masked_info = masked.step(move)
+        expected = info["allowed"] if info["collision"] else without_reverse(info["allowed"], move)
+        assert masked_info["allowed"].tolist() == expected.tolist()
+        reverses += bool(info["allowed"][move ^ 1] and not masked_info["allowed"][move ^ 1])
+    assert reverses >= 5
+
+
 def test_worlds_change_on_schedule_and_seeds_fix_everything():
     env = MavExploreEnv(world="rooms", world_change_steps=30, max_episode_steps=20)
     _, info = env.reset(seed=4)
@@ -281,7 +305,8 @@ def test_both_transports_give_the_same_episode(mapper_node):
         for action in np.random.default_rng(6).integers(0, 4, size=40):
             step_l, step_r = local.step(int(action)), ros.step(int(action))
             assert (step_l[0] == step_r[0]).all()
-            assert step_l[1:4] == step_r[1:4]
+            assert step_l[1] == pytest.approx(step_r[1], abs=1e-6)  # the resolution travels as float32
+            assert step_l[2:4] == step_r[2:4]
             assert step_l[4]["new_voxels"] == step_r[4]["new_voxels"]
             assert step_l[4]["pose"][:2] == pytest.approx(step_r[4]["pose"][:2])
         with warnings.catch_warnings():

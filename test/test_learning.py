@@ -203,14 +203,19 @@ def test_train_algos_write_the_same_evaluation_schema(algo, tmp_path):
 
 def test_a_run_keeps_the_rules_it_trained_under_when_a_preset_changes(monkeypatch):
     """A checkpoint (or peer.json) keeps every EnvConfig field: --resume and compare use the rules the run
-    trained under, not the preset's of today. Runs saved before that trained without the frontier shaping."""
-    trained = dataclasses.replace(ENV_PRESETS["default"], shield=False)
+    trained under, not the preset's of today. A rule added since keeps the value it had before it was added:
+    runs saved before `env_config` trained without the frontier shaping, and before no_reverse without it."""
+    trained = dataclasses.replace(ENV_PRESETS["default"], shield=False, no_reverse=False)
     saved = {"rules": "default", "env_changes": {"shield": False}, "env_config": dataclasses.asdict(trained)}
     monkeypatch.setitem(ENV_PRESETS, "default", dataclasses.replace(ENV_PRESETS["default"], frontier_shaping=0.5,
-                                                                     max_idle_steps=40))
+                                                                     max_idle_steps=40, no_reverse=True))
     assert saved_run_config(saved).env_config == trained
+    before_no_reverse = {k: v for k, v in dataclasses.asdict(trained).items() if k != "no_reverse"}
+    saved_earlier = {**saved, "env_config": before_no_reverse}
+    assert saved_run_config(saved_earlier).env_config == trained
     legacy = saved_run_config({"rules": "default", "env_changes": {"shield": False}}).env_config
-    assert (legacy.frontier_shaping, legacy.shield, legacy.max_idle_steps) == (0.0, False, 40)
+    assert (legacy.frontier_shaping, legacy.shield, legacy.max_idle_steps, legacy.no_reverse) == (0.0, False, 40,
+                                                                                                  False)
 
 
 def test_the_mission_s_dqn_agent_never_flies_a_move_the_shield_masks():

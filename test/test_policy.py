@@ -154,6 +154,32 @@ def test_the_refused_move_is_never_chosen_again():
         assert again.q_values[best] == max(again.q_values)  # the Q-values themselves are not masked
 
 
+
+def test_a_model_trained_without_the_move_back_is_served_without_it():
+    """A model.pt of a no_reverse run says so, and the server never answers it with the move opposite to the
+    last one unless that is the only move allowed; an older model (no key) is served with every move."""
+    from mav_explore_rl.training import policy_checkpoint
+    learner, rng = trainer(seed=2).learner, np.random.default_rng(5)
+    buffer = io.BytesIO()
+    torch.save(policy_checkpoint(learner, no_reverse=True), buffer)
+    masked, plain = PolicyServer(frames=4, size=128), PolicyServer(frames=4, size=128)
+    masked.accept(load_policy(buffer.getvalue()))
+    plain.accept(load_policy(weights_bytes(learner)))
+    assert masked.policy.no_reverse and not plain.policy.no_reverse
+    reverses = 0
+    for step in range(40):
+        observation = np.concatenate([random_frame(rng)] * 4)
+        last = step % 4
+        best = plain.act(observation, last, False).action
+        answer = masked.act(observation, last, False)
+        assert answer.action != last ^ 1
+        reverses += best == last ^ 1
+        assert masked.act(observation, last, True).action == plain.act(observation, last, True).action
+        only_back = np.arange(4) == last ^ 1
+        assert masked.act(observation, last, False, only_back).action == last ^ 1
+    assert reverses > 0, "the plain policy must choose the move back sometimes for the test to mean anything"
+
+
 # -------------------------------------------------------------------------------------------------- transitions
 def episodes(rng, steps: int, actors: int = 2):
     """(actor, kind, arguments) events of interleaved random episodes; every frame with random allowed moves."""
