@@ -3,7 +3,8 @@
 - `random`: a uniformly random move, never the one the mapper just refused.
 - `frontier`: the nearest-frontier baseline (planners.FrontierPlanner) on the same lattice, no learning: it
   follows its plan and makes a new one when it is used up or a move collided.
-- `dqn`: a trained policy (a model.pt of `mav-explore train`), greedy, 0.5 m moves, the refused move masked;
+- `dqn`: a trained policy (a model.pt of `mav-explore train`), greedy, 0.5 m moves, the refused move masked
+  (and the move back, for a model trained so);
   through the policy server's own code (mav_explore_rl.policy.PolicyServer), so in-process decisions are the
   ones policy_server_node would give.
 

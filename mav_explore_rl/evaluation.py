@@ -97,7 +97,8 @@ def summarise(results: list[dict]) -> dict:
 
 
 def random_factory(seed: int = 0):
-    """Uniformly random moves among the allowed ones (never the move just refused), a new stream per episode."""
+    """Uniformly random moves among the allowed ones (never the move just refused; under no_reverse, not the move
+    back), a new stream per episode."""
     rng = np.random.default_rng(seed)
 
     def factory():

@@ -3,8 +3,9 @@
 Same environment, same rules, same input and torso, same evaluation: the SB3 policies see what our network sees
 (the window max-pooled by 4 with its full-resolution centre beside it, networks.network_input, as a wrapper of
 the observation), through our lean torso as their features extractor, so the comparison is between learning
-algorithms. SB3's learners cannot take the shield's action mask: their blocked moves reach the mapper and cost
-the collision reward, which our learner never pays for a move the known map shows blocked. They are evaluated
+algorithms. SB3's learners cannot take an action mask (the shield's, or no_reverse's move back): their blocked
+moves reach the mapper and cost the collision reward, which our learner never pays for a move the known map
+shows blocked, and they may always fly back. They are evaluated
 by `evaluation.run_episodes` on the same unseen episodes and write evaluations.json in the same schema as
 `mav-explore train`. SB3 is an optional dependency (requirements/python.txt installs it with `make setup`).
 """

@@ -51,13 +51,13 @@ class PolicyError(ValueError):
 
 
 # ------------------------------------------------------------------------------------------------------ weights
-def weights_bytes(learner) -> bytes:
+def weights_bytes(learner, no_reverse: bool = False) -> bytes:
     """The learner's policy checkpoint (training.policy_checkpoint) as bytes."""
     import torch
 
     from mav_explore_rl.training import policy_checkpoint
     buffer = io.BytesIO()
-    torch.save(policy_checkpoint(learner), buffer)
+    torch.save(policy_checkpoint(learner, no_reverse), buffer)
     return buffer.getvalue()
 
 
@@ -308,9 +308,10 @@ class StreamTrainer:
     weights due every `publish_every` updates."""
 
     def __init__(self, config, frame_shape: tuple[int, int, int] = (2, 128, 128), frames: int = 4, actors: int = 8,
-                 publish_every: int = 100, seed: int = 0):
+                 publish_every: int = 100, seed: int = 0, no_reverse: bool = False):
+        """`no_reverse`: the actors' rules mask the move back (EnvConfig.no_reverse); the models say so."""
         from mav_explore_rl.learner import DQNLearner
-        self.config, self.publish_every = config, publish_every
+        self.config, self.publish_every, self.no_reverse = config, publish_every, no_reverse
         self.learner = DQNLearner(config, channels=frames * frame_shape[0], size=frame_shape[1], seed=seed)
         self.replay = ReplayBuffer(config.buffer_size, frame_shape=frame_shape, frames=frames, n_step=config.n_step,
                                    gamma=config.gamma, prioritized=config.prioritized, alpha=config.alpha,
@@ -330,7 +331,7 @@ class StreamTrainer:
     def weights(self) -> tuple[int, bytes]:
         """(the next version, the policy checkpoint as bytes)."""
         self.version += 1
-        return self.version, weights_bytes(self.learner)
+        return self.version, weights_bytes(self.learner, self.no_reverse)
 
     def checkpoint(self, out: Path) -> None:
         """checkpoint.pt (the learner, to resume) and model.pt (the policy), as `mav-explore train` writes them."""
@@ -340,7 +341,8 @@ class StreamTrainer:
         out.mkdir(parents=True, exist_ok=True)
         state = {"learner": self.learner.state_dict(), "version": self.version}
         write_atomically(out / "checkpoint.pt", lambda p: torch.save(state, p))
-        write_atomically(out / "model.pt", lambda p: torch.save(policy_checkpoint(self.learner), p))
+        policy = policy_checkpoint(self.learner, self.no_reverse)
+        write_atomically(out / "model.pt", lambda p: torch.save(policy, p))
 
 
 # ------------------------------------------------------------------------------------------------------ serving

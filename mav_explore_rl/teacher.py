@@ -5,7 +5,8 @@ passage; the DQN has only four 0.5 m moves, so demonstrations must be made of th
 same planner (planners.FrontierPlanner: the nearest reachable frontier on the known map) on a lattice of 0.5 m
 anchored at the robot, so every move of a plan is one of the learner's actions, and flies the plan. It replans
 when the plan is used up (an arrival at the frontier, which the planner's blacklist counts), when a move
-collided, or when the shield refuses the plan's next move. A plan without moves (the frontier is beside the
+collided, or when the allowed moves (the shield's; under no_reverse, not the move back) refuse the plan's
+next move. A plan without moves (the frontier is beside the
 robot, but the camera looks the other way) becomes one move toward the nearest frontier voxel, which turns the
 camera to it; the arrival is counted, so a frontier that stays blacklists itself. With no reachable frontier
 left it moves at random among the allowed moves. It reads the simulated mapper's whole known map, so it

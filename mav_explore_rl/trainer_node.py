@@ -82,6 +82,8 @@ class TrainerNode(Node):
         size = declare(self, "submap_size", 128, "cells per side of the actors' submaps", 8, 4096)
         seed = declare(self, "seed", 0, "seed of the network and the replay sampling", 0, 2**31 - 1)
         threads = declare(self, "torch_threads", 1, "threads torch may use for updates", 1, 256)
+        no_reverse = declare(self, "no_reverse", True, "the actors mask the move back (env_node's default rules): "
+                             "its models say so, and missions serve them so")
         try:
             config = LearnerConfig(**settings)
         except ValueError as exc:
@@ -91,7 +93,8 @@ class TrainerNode(Node):
         from mav_explore_rl.policy import StreamTrainer
         torch.set_num_threads(threads)
         try:
-            self.trainer = StreamTrainer(config, (2, size, size), frames, actors, self.publish_every, seed)
+            self.trainer = StreamTrainer(config, (2, size, size), frames, actors, self.publish_every, seed,
+                                         no_reverse)
         except ValueError as exc:
             raise StartupError(f"trainer settings refused: {exc}") from exc
         self.output = Path(output) if output else None

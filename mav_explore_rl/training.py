@@ -236,7 +236,8 @@ class Trainer:
             observation, reward, terminated, truncated, info = env.step(action)
             done = terminated or truncated or steps + 1 == run.demo_steps
             self.replay.add(actor, action, float(reward), observation[-2:], bool(terminated), done and not terminated,
-                            action, bool(info["collision"]), mask_bits(info["allowed"]), demonstration=True)
+                            int(info["last_action"]), bool(info["collision"]), mask_bits(info["allowed"]),
+                            demonstration=True)
             steps += 1
             bar.update()
         env.close()
@@ -287,9 +288,10 @@ class Trainer:
                     done = bool(terminated[i] or truncated[i])
                     final = infos["final_obs"][i] if done else observations[i]
                     step_info = infos["final_info"] if done else infos
+                    # The next state's last move: the policy's, or the global planner's after a hand-over.
                     self.replay.add(i, int(actions[i]), float(rewards[i]), final[-2:], bool(terminated[i]),
-                                    bool(truncated[i]), int(actions[i]), bool(step_info["collision"][i]),
-                                    mask_bits(step_info["allowed"][i]))
+                                    bool(truncated[i]), int(step_info["last_action"][i]),
+                                    bool(step_info["collision"][i]), mask_bits(step_info["allowed"][i]))
                     if done:
                         self.replay.start_episode(i, observations[i][-2:], allowed=mask_bits(infos["allowed"][i]))
                         self._episode_done(float(returns[i]), float(infos["final_info"]["coverage"][i]))

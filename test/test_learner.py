@@ -104,7 +104,11 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-@pytest.mark.parametrize("config", [CONFIG, CONFIG.replace(noisy=True, n_step=1, exploration_fraction=0.0),
+# Noisy nets with 1-step returns explore by their noise alone and carry the +1 back one cell per update: at 1,500
+# steps seed 0 stayed in the wall on an AMD EPYC (it had reached the end on a Xeon; float rounding differs by
+# CPU); at 3,000 seeds 0, 1 and 2 all reach it there.
+@pytest.mark.parametrize("config", [CONFIG, CONFIG.replace(noisy=True, n_step=1, exploration_fraction=0.0,
+                                                           total_steps=3_000),
                                     CONFIG.replace(atoms=51, v_min=-2.0, v_max=2.0)],
                          ids=["per-double-dueling-3step", "noisy-1step", "c51"])
 def test_the_learner_reaches_the_optimal_return_of_the_chain(config):

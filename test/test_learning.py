@@ -112,7 +112,7 @@ def test_the_shield_lets_a_robot_closer_than_its_clearance_leave_only_by_moving_
 
 def test_the_shield_works_from_the_submap_alone():
     """The same mask from the StepOutput's submap whatever the map around it: what a policy server has."""
-    env = MavExploreEnv(world="rooms:seed=2", denoiser=None)
+    env = MavExploreEnv(world="rooms:seed=2", denoiser=None, no_reverse=False)  # the shield's mask alone
     _, info = env.reset(seed=2)
     for action in [0, 0, 2, 2, 1, 3, 3, 0]:
         _, _, _, _, info = env.step(action)
