@@ -64,6 +64,7 @@ class EnvConfig:
     handover_steps: int = 0
     # Reward per metre that a step brings the robot closer to the nearest frontier, and cost per metre away
     # (mav_explore_rl.shaping; 0: none, as in the thesis). 0.1: a 0.5 m step toward it earns 5 idle penalties.
+    # A small gain, with no_reverse only (README, 2026-12-20).
     frontier_shaping: float = 0.1
     # Mask the move back to where the robot just came from, unless no other move is allowed: a greedy policy
     # whose stacked frames stop changing loops back and forth between two cells.
