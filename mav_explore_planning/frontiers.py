@@ -85,11 +85,9 @@ def _stamp(rows, cols, offsets, out):
 def near_mask(mask: np.ndarray, resolution: float, radius_m: float = REACH_M) -> np.ndarray:
     """The voxels whose centre lies within `radius_m` of the centre of a voxel of `mask`: stamped around the
     mask's voxels (frontiers are few, a distance transform would cover the whole map)."""
-    # Tolerances of float32's rounding: a resolution that came over ROS is 0.2000000030, and 1 m must still
-    # reach 5 voxels.
-    reach = int(math.floor(radius_m / resolution + 1e-6))
+    reach = int(math.floor(radius_m / resolution + 1e-9))
     dr, dc = np.mgrid[-reach:reach + 1, -reach:reach + 1]
-    inside = (dr * dr + dc * dc) * resolution ** 2 <= radius_m ** 2 * (1 + 1e-6)
+    inside = (dr * dr + dc * dc) * resolution ** 2 <= radius_m ** 2 + 1e-9
     offsets = np.stack([dr[inside], dc[inside]], axis=1).astype(np.int64)
     rows, cols = np.nonzero(mask)
     out = np.zeros(mask.shape, dtype=np.bool_)

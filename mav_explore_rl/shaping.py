@@ -53,7 +53,9 @@ def _steps_to_goal(passable, goal, row, col, limit):
 
 def frontier_distance(output, needed_clearance: float) -> float:
     """d of the module docstring, in metres, for a mapper answer (StepOutput)."""
-    occupancy, resolution = output.occupancy, output.resolution
+    # A submap that came over ROS carries its resolution as float32 (0.2000000030): rounded, the reach to a
+    # frontier and the distances are the in-process ones.
+    occupancy, resolution = output.occupancy, round(float(output.resolution), 6)
     limit = occupancy.shape[0] // 2
     goal = near_mask(frontier_mask(occupancy), resolution, REACH_M)
     if not goal.any():
