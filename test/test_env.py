@@ -229,18 +229,19 @@ def test_the_frontier_shaping_pays_the_distance_gained_and_adds_up_to_its_potent
 
 
 def test_no_reverse_masks_the_move_back_unless_it_is_the_only_one(small_room):
-    """no_reverse: after a move the opposite one is masked (with the shield's mask), but never the last allowed
-    move, and not after a refused move (the robot did not go anywhere to come back from)."""
+    """no_reverse: after a move the opposite one is masked (besides the rest of the mask), but never the last
+    allowed move, and not after a refused move (the robot did not go anywhere to come back from)."""
     assert without_reverse(np.ones(4, dtype=bool), UP).tolist() == [True, False, True, True]
     assert without_reverse(np.array([True, True, False, False]), RIGHT).tolist() == [True, True, False, False]
     assert without_reverse(np.array([False, False, True, False]), LEFT).tolist() == [False, False, True, False]
-    plain = MavExploreEnv(world=small_room, frontier_shaping=0.0, denoiser=None, no_reverse=False)
-    masked = MavExploreEnv(world=small_room, frontier_shaping=0.0, denoiser=None, no_reverse=True)
+    # Without the shield the robot can fly into the wall: the mask after a refused move is checked too.
+    plain = MavExploreEnv(world=small_room, frontier_shaping=0.0, denoiser=None, no_reverse=False, shield=False)
+    masked = MavExploreEnv(world=small_room, frontier_shaping=0.0, denoiser=None, no_reverse=True, shield=False)
     _, info = plain.reset(seed=2)
     _, masked_info = masked.reset(seed=2)
     assert masked_info["allowed"].tolist() == info["allowed"].tolist()
-    reverses = 0
-    for move in [UP, RIGHT, DOWN, DOWN, LEFT, LEFT, UP, UP, UP, UP]:
+    reverses = refused = 0
+    for move in [UP, RIGHT, DOWN, DOWN, LEFT, LEFT] + [UP] * 12:
         if not masked_info["allowed"][move]:
             continue
         _, _, _, _, info = plain.step(move)
@@ -248,7 +249,8 @@ def test_no_reverse_masks_the_move_back_unless_it_is_the_only_one(small_room):
         expected = info["allowed"] if info["collision"] else without_reverse(info["allowed"], move)
         assert masked_info["allowed"].tolist() == expected.tolist()
         reverses += bool(info["allowed"][move ^ 1] and not masked_info["allowed"][move ^ 1])
-    assert reverses >= 5
+        refused += bool(info["collision"])
+    assert reverses >= 5 and refused >= 1, (reverses, refused)
 
 
 def test_worlds_change_on_schedule_and_seeds_fix_everything():
@@ -305,8 +307,7 @@ def test_both_transports_give_the_same_episode(mapper_node):
         for action in np.random.default_rng(6).integers(0, 4, size=40):
             step_l, step_r = local.step(int(action)), ros.step(int(action))
             assert (step_l[0] == step_r[0]).all()
-            assert step_l[1] == pytest.approx(step_r[1], abs=1e-6)  # the resolution travels as float32
-            assert step_l[2:4] == step_r[2:4]
+            assert step_l[1:4] == step_r[1:4]
             assert step_l[4]["new_voxels"] == step_r[4]["new_voxels"]
             assert step_l[4]["pose"][:2] == pytest.approx(step_r[4]["pose"][:2])
         with warnings.catch_warnings():
