@@ -6,7 +6,7 @@ trainer_node:
     gamma: 0.99
     learning_rate: 0.0001
     batch_size: 32
-    buffer_size: 200000        # transitions; ~4 KB each (bit-packed frames)
+    buffer_size: 200000        # transitions; ~6 KB each (bit-packed frames of 3 channels)
     learning_starts: 5000      # environment steps before the first update
     train_freq: 4              # environment steps (over all actors) per update
     target_update: 2000        # environment steps between target syncs
@@ -39,3 +39,5 @@ trainer_node:
     submap_size: 128           # cells per side of the actors' submaps
     seed: 0
     torch_threads: 1
+    no_reverse: true           # the actors mask the move back (env_node's rules): its models say so
+    trail_steps: 500           # poses of the path trail in the actors' frames (env_node's rules; 0: none)

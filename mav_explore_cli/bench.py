@@ -163,12 +163,17 @@ def recorder(steps: int) -> dict:
 
 
 def learner(steps: int) -> dict:
-    """The DQN: a batch-1 greedy decision, a batch-32 update, PER sampling, bytes per stored transition."""
-    from mav_explore_rl.learner import DQNLearner, LearnerConfig
+    """The DQN of the default preset on the default rules' frames (their path trail included): a batch-1 greedy
+    decision on a whole stack, a batch-32 update, PER sampling as training samples, bytes per stored transition."""
+    from mav_explore_rl.env import EnvConfig
+    from mav_explore_rl.learner import DQNLearner
     from mav_explore_rl.replay import ReplayBuffer
+    from mav_explore_rl.training import load_learner_config, preset_path
     rng = np.random.default_rng(0)
-    replay = ReplayBuffer(20_000, n_step=3, actors=1)
-    frames = (rng.random((64, 2, 128, 128)) < 0.3).astype(np.uint8) * 255
+    rules, config = EnvConfig(), load_learner_config(preset_path("default"))
+    frame_shape = (rules.frame_channels, 128, 128)
+    replay = ReplayBuffer(20_000, frame_shape=frame_shape, frames=rules.frames, n_step=config.n_step, actors=1)
+    frames = (rng.random((64,) + frame_shape) < 0.3).astype(np.uint8) * 255
     replay.start_episode(0, frames[0])
     for i in range(5_000):
         replay.add(0, i % 4, 0.1, frames[i % 64], False, i % 500 == 499, i % 4, False)
@@ -177,23 +182,25 @@ def learner(steps: int) -> dict:
     sample_ms = np.empty(steps)
     for i in range(steps):
         start = time.perf_counter_ns()
-        batch = replay.sample(32, rng, beta=0.5)
+        batch = replay.sample(32, rng, beta=0.5, pool=config.pool, centre=config.centre)
         sample_ms[i] = (time.perf_counter_ns() - start) / 1e6
-    dqn = DQNLearner(LearnerConfig())
+    dqn = DQNLearner(config, channels=rules.frames * rules.frame_channels)
+    whole = replay.sample(32, rng, beta=0.5).observations  # what a server is given: whole windows
     decide_ms, update_ms = np.empty(steps), np.empty(max(10, steps // 10))
     for i in range(steps):
         start = time.perf_counter_ns()
-        dqn.act(batch.observations[i % 32][None], [0], [False], greedy=True)
+        dqn.act(whole[i % 32][None], [0], [False], greedy=True)
         decide_ms[i] = (time.perf_counter_ns() - start) / 1e6
     for i in range(len(update_ms)):
         start = time.perf_counter_ns()
         dqn.update(batch)
         update_ms[i] = (time.perf_counter_ns() - start) / 1e6
+    stored = ReplayBuffer.bytes_needed(1_000_000, frame_shape, rules.frames, config.n_step)
     return {"policy_ms_p50": round(float(np.percentile(decide_ms, 50)), 3),
             "policy_ms_p99": round(float(np.percentile(decide_ms, 99)), 3),
             "update_ms_batch32": round(float(np.median(update_ms)), 2),
             "replay_sample_ms": round(float(np.median(sample_ms)), 3),
-            "replay_bytes_per_transition": round(ReplayBuffer.bytes_needed(1_000_000, n_step=3) / 1e6, 1)}
+            "replay_bytes_per_transition": round(stored / 1e6, 1)}
 
 
 def training(steps: int) -> dict:

@@ -49,9 +49,7 @@ def planning(steps: int) -> dict:
     """DQN decision and frontier / best-position planning time on 50 x 50, 100 x 40 and 400 x 400 m maps."""
     from mav_explore_planning.planners import BestPositionPlanner, FrontierPlanner, KnownMap
     from mav_explore_rl.policy import DEFAULT_MODEL, PolicyServer, load_policy
-    from mav_explore_rl.preprocessing import observation_frame
-    server = PolicyServer()
-    server.accept(load_policy(DEFAULT_MODEL))
+    server = PolicyServer.serving(load_policy(DEFAULT_MODEL))
     clearance = MapperConfig().robot_radius
     out = {"dqn_decision_ms": {}, "frontier_planner_ms": {}, "best_position_planner_ms": {},
            "frontier_planner_cpu_ms": {}, "best_position_planner_cpu_ms": {}}
@@ -61,10 +59,14 @@ def planning(steps: int) -> dict:
 
         here = np.array(output.pose[:2]) - mapper.map.origin  # the submap is cut around a grid position
 
-        def decide():
-            esdf, occupancy, _ = mapper.map.submap(here)
-            server.act(np.tile(observation_frame(esdf, occupancy, output.max_distance), (4, 1, 1)), 0, False)
-        decide()
+        def decide(last_action: int = 0):
+            """The whole decision: a submap preprocessed into the stack (its path trail full), then the action."""
+            esdf, occupancy, origin = mapper.map.submap(here)
+            server.act_on_submap(0, esdf, occupancy, esdf.shape[1], esdf.shape[0], output.max_distance, last_action,
+                                 False, None, origin, output.resolution)
+        decide(-1)
+        for _ in range(server.trail_steps):
+            decide()
         out["dqn_decision_ms"][name] = _median_ms(decide, max(20, steps))[0]
         known_map = KnownMap(known, world.origin, world.resolution)
         rng = np.random.default_rng(0)

@@ -59,6 +59,7 @@ def policy_ros(steps: int) -> dict:
     from mav_explore_msgs.srv import GetAction
 
     from mav_explore_cli.processes import NodeProcess
+    from mav_explore_rl.env import EnvConfig
     from mav_explore_rl.learner import DQNLearner, LearnerConfig
     from mav_explore_rl.policy import weights_bytes
     from mav_explore_rl.trainer_node import WEIGHTS_QOS, WEIGHTS_TOPIC
@@ -68,7 +69,10 @@ def policy_ros(steps: int) -> dict:
         with _probe("mav_explore_bench_policy") as node:
             publisher = node.create_publisher(PolicyWeights, WEIGHTS_TOPIC, WEIGHTS_QOS)
             weights = PolicyWeights(version=1, format=PolicyWeights.FORMAT_DQN)
-            weights.data = array.array("B", weights_bytes(DQNLearner(LearnerConfig())))
+            rules = EnvConfig()  # the server's defaults: env_node's rules
+            channels = rules.frames * rules.frame_channels
+            weights.data = array.array("B", weights_bytes(DQNLearner(LearnerConfig(), channels),
+                                                          trail_steps=rules.trail_steps))
             publisher.publish(weights)
             client = node.create_client(GetAction, "get_action")
             _spin_until(node, client.service_is_ready, "service 'get_action'", [server])
@@ -76,8 +80,8 @@ def policy_ros(steps: int) -> dict:
             requests = []
             for k in range(16):
                 request = GetAction.Request(actor_id=0, last_action=k % 4, collision=False)
-                request.observation = array.array("B", ((rng.random((8, 128, 128)) < 0.3) * 255).astype(np.uint8)
-                                                  .tobytes())
+                observation = ((rng.random((channels, 128, 128)) < 0.3) * 255).astype(np.uint8)
+                request.observation = array.array("B", observation.tobytes())
                 requests.append(request)
             while _call(node, client, requests[0], [server]).policy_version != 1:
                 pass  # the weights are on their way

@@ -40,19 +40,20 @@ def add_parser(commands) -> None:
 
 
 def _policy(folder: Path):
-    """(factory, EnvConfig it was trained under or None when its folder does not say) of a run folder."""
+    """(factory, EnvConfig it was trained under or None when its folder does not say, the poses of the path trail
+    its frames show) of a run folder."""
     from mav_explore_rl import evaluation
     from mav_explore_rl.policy import load_policy
     from mav_explore_rl.training import load_checkpoint, saved_run_config
     if (folder / "model.zip").is_file():
         from mav_explore_rl.peers import load_peer, sb3_factory
         model, rules = load_peer(folder)
-        return sb3_factory(model), rules
+        return sb3_factory(model), rules, rules.trail_steps
     policy = load_policy(folder / "model.pt")
     rules = None
     if (folder / "checkpoint.pt").is_file():
         rules = saved_run_config(load_checkpoint(folder)["run"]).env_config
-    return evaluation.greedy_factory(policy.learner), rules
+    return evaluation.greedy_factory(policy.learner), rules, policy.trail_steps
 
 
 def rule_changes(rules) -> dict:
@@ -67,6 +68,8 @@ def rule_changes(rules) -> dict:
 
 
 def run(args) -> int:
+    import dataclasses
+
     from tqdm import tqdm
 
     from mav_explore_cli import plots
@@ -85,8 +88,10 @@ def run(args) -> int:
         shared_rules = env_rules(args.rules, dict(args.env))
         for entry in args.runs:
             label, _, folder = entry.rpartition("=") if "=" in entry else (Path(entry).name, "", entry)
-            factory, rules = _policy(Path(folder))
-            policies[label] = (factory, shared_rules if args.same_rules or rules is None else rules)
+            factory, rules, trail_steps = _policy(Path(folder))
+            scored = shared_rules if args.same_rules or rules is None else rules
+            # The trail is what the policy sees, not a rule of the world: its own under any rules.
+            policies[label] = (factory, dataclasses.replace(scored, trail_steps=trail_steps))
     except (ValueError, OSError, KeyError) as exc:  # PolicyError is a ValueError
         print(f"mav-explore compare: {exc}")
         return 2

@@ -112,9 +112,7 @@ class DQNAgent:
         """`policy`: a LoadedPolicy (mav_explore_rl.policy.load_policy), loaded once for many missions;
         `shield`: mask the moves the known map shows blocked (shielded_moves)."""
         from mav_explore_rl.policy import PolicyServer
-        channels, size = policy.shape
-        self.server = PolicyServer(frames=channels // 2, size=size)
-        self.server.accept(policy)
+        self.server = PolicyServer.serving(policy)
         self.shield = shield
         self.stopped = ""
         self._last_action, self._collision = -1, False
@@ -125,7 +123,8 @@ class DQNAgent:
         self._collision = bool(output.collision) and move is not None
         size = output.esdf.shape[0]
         self._observation = self.server.observe(0, output.esdf, output.occupancy, size, size, output.max_distance,
-                                                self._last_action, self._collision)
+                                                self._last_action, self._collision, output.submap_origin,
+                                                output.resolution)
         self.refused.observe(output, move)
         self._allowed = self.refused.mask(shielded_moves(output, self.shield), output.pose)
 

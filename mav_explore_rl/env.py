@@ -1,7 +1,8 @@
 """MavExplore-v0: the thesis' exploration task as a Gymnasium environment.
 
 Four moves (up +y, down -y, right +x, left -x; 0.5 m). The observation is the last `frames` 2-channel binary
-frames of the local submap (known mask, walls), stacked oldest first: (8, 128, 128) uint8 by default.
+frames of the local submap (known mask, walls; with `trail_steps`, the robot's recent path as a third channel),
+stacked oldest first: (8, 128, 128) uint8 by default.
 
 Two sets of rules (EnvConfig, ENV_PRESETS):
 - `thesis` (§3.4, §3.5): newly discovered voxels / reward_scale; a collision warning gives -20 instead, whatever
@@ -35,7 +36,7 @@ import numpy as np
 
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.commands import ACTION_NAMES, StepOutput
-from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, DenoiseFn, FrameStack, observation_frame
+from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, DenoiseFn, ObservationStack, frame_channels
 from mav_explore_rl.shield import ALL_ALLOWED, allowed_from_output, without_reverse
 
 GENERATED_KINDS = ("primitives", "rooms", "maze", "forest")
@@ -69,11 +70,18 @@ class EnvConfig:
     # Mask the move back to where the robot just came from, unless no other move is allowed: a greedy policy
     # whose stacked frames stop changing loops back and forth between two cells.
     no_reverse: bool = True
+    # A third channel in each frame: the robot's cells in its last `trail_steps` poses (preprocessing.PathTrail;
+    # 0: none, the thesis' two channels): the room it has flown through looks explored to it (README, 2026-12-20).
+    trail_steps: int = 500
+
+    @property
+    def frame_channels(self) -> int:
+        return frame_channels(self.trail_steps)
 
     def __post_init__(self) -> None:
         """Refuse values no episode can be run with, naming the field."""
         whole = {"max_idle_steps": 1, "max_consecutive_collisions": 0, "max_episode_steps": 1,
-                 "world_change_steps": 0, "frames": 1, "handover_steps": 0}
+                 "world_change_steps": 0, "frames": 1, "handover_steps": 0, "trail_steps": 0}
         for name, low in whole.items():
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
@@ -96,7 +104,7 @@ ENV_PRESETS = {
     "default": EnvConfig(),
     "thesis": EnvConfig(collision_reward=-20.0, idle_penalty=0.1, idle_penalty_grows=True, limits_terminate=True,
                         world_change_steps=10_000, shield=False, frontier_shaping=0.0,
-                        no_reverse=False),
+                        no_reverse=False, trail_steps=0),
 }
 
 
@@ -114,7 +122,7 @@ def env_rules(rules: str, changes: dict[str, Any] | None = None) -> EnvConfig:
 
 # Rules added to EnvConfig after runs were saved, with the value that reproduces what those runs trained under.
 # The frontier shaping came with saving `env_config`, so a run without `env_config` trained without it too.
-RULES_ADDED = {"frontier_shaping": 0.0, "no_reverse": False}
+RULES_ADDED = {"frontier_shaping": 0.0, "no_reverse": False, "trail_steps": 0}
 
 
 def saved_env_changes(rules: str, saved: dict) -> dict[str, Any]:
@@ -214,6 +222,11 @@ def resolve_denoiser(denoiser: DenoiseFn | str | None) -> DenoiseFn | None:
     return denoiser
 
 
+def _submap(output: StepOutput) -> tuple:
+    """What an observation is made of (ObservationStack.push's arguments)."""
+    return output.esdf, output.occupancy, output.max_distance, output.submap_origin, output.resolution
+
+
 class MavExploreEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
@@ -242,7 +255,8 @@ class MavExploreEnv(gym.Env):
         self.render_mode = render_mode
         size = self.transport.config.submap_size
         self.action_space = gym.spaces.Discrete(4)
-        images = gym.spaces.Box(0, 255, (2 * self.config.frames, size, size), dtype=np.uint8)
+        channels = self.config.frame_channels
+        images = gym.spaces.Box(0, 255, (channels * self.config.frames, size, size), dtype=np.uint8)
         if observation == "thesis":
             self.observation_space = images
         elif observation == "extended":
@@ -251,7 +265,8 @@ class MavExploreEnv(gym.Env):
         else:
             raise ValueError(f"unknown observation '{observation}' (thesis or extended)")
         self.observation = observation
-        self._stack = FrameStack(self.config.frames, (2, size, size))
+        self._stack = ObservationStack(self.config.frames, size, self.config.trail_steps, self.config.wall_threshold,
+                                       self.denoiser)
         self.rules = EpisodeRules(self.config)
         self._world: str | None = None
         self._world_steps = 0
@@ -285,7 +300,7 @@ class MavExploreEnv(gym.Env):
             from mav_explore_planning.planners import BestPositionPlanner, planning_clearance
             self._planner = BestPositionPlanner(planning_clearance(self.transport.config))
         self._last_action = -1
-        images = self._stack.reset(self._frame(output))
+        images = self._stack.reset(*_submap(output))
         self._last_output = output
         return self._observation(images, output), self._info(output)
 
@@ -299,7 +314,7 @@ class MavExploreEnv(gym.Env):
         reward, terminated, truncated = self.rules.step(output.new_voxels, output.collision, output)
         self._last_action = int(action)
         self._last_output = output
-        images = self._stack.push(self._frame(output))
+        images = self._stack.push(*_submap(output))
         planned = 0
         if self.config.handover_steps:  # the best-position planner's memory of where the robot discovered what
             self._history.append((output.pose[0], output.pose[1], output.new_voxels))
@@ -324,7 +339,7 @@ class MavExploreEnv(gym.Env):
             output = self.transport.step(move.action, move.length)
             flown += 1
             self._last_action, self._last_output = move.action, output
-            images = self._stack.push(self._frame(output))
+            images = self._stack.push(*_submap(output))
             self._history.append((output.pose[0], output.pose[1], output.new_voxels))
             if output.collision:
                 self._planner.collided(start, move.action)
@@ -339,10 +354,6 @@ class MavExploreEnv(gym.Env):
             return images
         return {"image": images, "last_action": np.int64(self._last_action),
                 "collision": np.int64(output.collision)}
-
-    def _frame(self, output: StepOutput) -> np.ndarray:
-        return observation_frame(output.esdf, output.occupancy, output.max_distance, self.config.wall_threshold,
-                                 self.denoiser)
 
     def allowed(self, output: StepOutput) -> np.ndarray:
         """(4,) bool: the moves the policy may choose after `output` (module docstring)."""
@@ -372,10 +383,12 @@ class MavExploreEnv(gym.Env):
             return None
         if self._last_output is None:
             return None
-        frame = self._stack.observation()[-2:]
+        frame = self._stack.observation()[-self.config.frame_channels:]
         image = np.full(frame.shape[1:] + (3,), 128, dtype=np.uint8)  # unknown: grey
         image[frame[0] > 0] = 255
         image[frame[1] > 0] = 0
+        if len(frame) == 3:
+            image[(frame[2] > 0) & (frame[1] == 0)] = (60, 120, 255)  # the path trail: blue
         return image[::-1].copy()  # row 0 is the smallest y: flip so that up is +y
 
     def close(self):

@@ -83,7 +83,8 @@ class EnvNode(Node):
         self.policy_client = self.create_client(GetAction, GET_ACTION_SERVICE) if self.policy == "server" else None
         self._pending, self._asked_at = None, 0.0
         size = self.env.transport.config.submap_size
-        self.batcher = TransitionBatcher((2, size, size), batch_size) if send_transitions else None
+        self.batcher = TransitionBatcher((self.env.config.frame_channels, size, size), batch_size) \
+            if send_transitions else None
         self._batches_sent = 0
         self.window = SendWindow(self.actor_id, max_ahead) if send_transitions and max_ahead >= 0 else None
         self._waiting_since: float | None = None  # for the trainer
@@ -95,6 +96,9 @@ class EnvNode(Node):
         self._timer = self.create_timer(0.0, self._step)
         if self.policy_client is not None:
             self.create_timer(RESEND_S, self._check_request)
+
+    def _newest_frame(self) -> np.ndarray:
+        return self._observation[-self.env.config.frame_channels:]
 
     def _publish_observation(self) -> None:
         header = Header(stamp=self.get_clock().now().to_msg(), frame_id="map")
@@ -132,7 +136,7 @@ class EnvNode(Node):
             self._observation, self._info = self.env.reset(seed=self._seed if self._episode == 0 else None)
             self._needs_reset, self._episode_return = False, 0.0
             if self.batcher is not None:
-                self.batcher.start_episode(self._observation[-2:], mask_bits(self._info["allowed"]))
+                self.batcher.start_episode(self._newest_frame(), mask_bits(self._info["allowed"]))
             self._publish_observation()
             return
         action = self._action()
@@ -143,7 +147,7 @@ class EnvNode(Node):
         self._episode_return += reward
         self._publish_observation()
         if self.batcher is not None:
-            self.batcher.add(action, reward, self._observation[-2:], terminated, truncated, info["collision"],
+            self.batcher.add(action, reward, self._newest_frame(), terminated, truncated, info["collision"],
                              mask_bits(info["allowed"]))
             if self.batcher.ready():
                 self._send_transitions()

@@ -36,14 +36,14 @@ from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.interface import ACTION_TOPIC, STEP_RESULT_TOPIC
 from mav_explore_mapper.ros_messages import step_output_from_message
 from mav_explore_rl.env import EnvConfig, EpisodeRules
-from mav_explore_rl.preprocessing import DenoiseFn, FrameStack, observation_frame
+from mav_explore_rl.preprocessing import DenoiseFn, ObservationStack
 from mav_explore_ros.names import absolute
 
 
 @dataclass
 class Episode:
     episode_id: int
-    observations: np.ndarray  # (steps + 1, 2 * frames, H, W) uint8
+    observations: np.ndarray  # (steps + 1, channels * frames, H, W) uint8
     actions: np.ndarray  # (steps,) int64
     rewards: np.ndarray  # (steps,) float32
     coverage: np.ndarray  # (steps + 1,); NaN in live mode
@@ -112,9 +112,9 @@ def episodes_from_bag(path: str | Path, namespace: str = "", config: EnvConfig |
     episodes: list[Episode] = []
     rules = EpisodeRules(config)
 
-    def frame(output):
-        return observation_frame(output.esdf, output.occupancy, mapper_config.esdf_max_distance,
-                                 config.wall_threshold, denoiser)
+    def submap(output) -> tuple:
+        return (output.esdf, output.occupancy, mapper_config.esdf_max_distance, output.submap_origin,
+                output.resolution)
 
     for episode_id, run in _runs(results):
         actions = _actions_of_run(run, recorded)  # for every run, so that later runs get their own commands
@@ -125,9 +125,10 @@ def episodes_from_bag(path: str | Path, namespace: str = "", config: EnvConfig |
         if 0 not in steps:
             continue  # recorded from the middle of an episode: its first observation is missing
         output = step_output_from_message(steps.pop(0)[-1])
-        stack = FrameStack(config.frames, (2,) + output.esdf.shape)
+        stack = ObservationStack(config.frames, output.esdf.shape[0], config.trail_steps, config.wall_threshold,
+                                 denoiser)
         rules.reset(output)
-        observations, taken, rewards, coverage = [stack.reset(frame(output))], [], [], [output.coverage]
+        observations, taken, rewards, coverage = [stack.reset(*submap(output))], [], [], [output.coverage]
         terminated = truncated = False
         for step, answers in steps.items():
             if actions[step] is None:
@@ -137,7 +138,7 @@ def episodes_from_bag(path: str | Path, namespace: str = "", config: EnvConfig |
             output = step_output_from_message(answers[-1])
             reward, terminated, truncated = rules.step(sum(int(a.new_voxels) for a in answers),
                                                        any(a.collision for a in answers), output)
-            observations.append(stack.push(frame(output)))
+            observations.append(stack.push(*submap(output)))
             taken.append(actions[step])
             rewards.append(reward)
             coverage.append(output.coverage)

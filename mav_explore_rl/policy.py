@@ -34,7 +34,7 @@ import numpy as np
 
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 from mav_explore_mapper.commands import ACTION_NAMES
-from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, FrameStack, observation_frame
+from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, ObservationStack, frame_channels
 from mav_explore_rl.replay import ALL_MOVES, ReplayBuffer
 from mav_explore_rl.shield import without_reverse
 
@@ -51,13 +51,13 @@ class PolicyError(ValueError):
 
 
 # ------------------------------------------------------------------------------------------------------ weights
-def weights_bytes(learner, no_reverse: bool = False) -> bytes:
+def weights_bytes(learner, no_reverse: bool = False, trail_steps: int = 0) -> bytes:
     """The learner's policy checkpoint (training.policy_checkpoint) as bytes."""
     import torch
 
     from mav_explore_rl.training import policy_checkpoint
     buffer = io.BytesIO()
-    torch.save(policy_checkpoint(learner, no_reverse), buffer)
+    torch.save(policy_checkpoint(learner, no_reverse, trail_steps), buffer)
     return buffer.getvalue()
 
 
@@ -69,6 +69,11 @@ class LoadedPolicy:
     version: int
     steps: int
     no_reverse: bool = False  # trained with the move back masked (EnvConfig.no_reverse): served so too
+    trail_steps: int = 0  # its frames show the robot's path in its last poses (EnvConfig.trail_steps)
+
+    @property
+    def frames(self) -> int:
+        return self.shape[0] // frame_channels(self.trail_steps)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -128,7 +133,8 @@ def load_policy(source: bytes | str | Path, version: int = 0) -> LoadedPolicy:
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise PolicyError(f"policy checkpoint {where} does not fit its own network: {exc}") from exc
     learner.online.eval()
-    return LoadedPolicy(learner, int(version), int(state.get("steps", 0)), bool(state.get("no_reverse", False)))
+    return LoadedPolicy(learner, int(version), int(state.get("steps", 0)), bool(state.get("no_reverse", False)),
+                        int(state.get("trail_steps", 0)))
 
 
 # -------------------------------------------------------------------------------------------------- transitions
@@ -308,10 +314,14 @@ class StreamTrainer:
     weights due every `publish_every` updates."""
 
     def __init__(self, config, frame_shape: tuple[int, int, int] = (2, 128, 128), frames: int = 4, actors: int = 8,
-                 publish_every: int = 100, seed: int = 0, no_reverse: bool = False):
-        """`no_reverse`: the actors' rules mask the move back (EnvConfig.no_reverse); the models say so."""
+                 publish_every: int = 100, seed: int = 0, no_reverse: bool = False, trail_steps: int = 0):
+        """`no_reverse`, `trail_steps`: the actors' rules (EnvConfig's); the models say so, to be served so."""
         from mav_explore_rl.learner import DQNLearner
         self.config, self.publish_every, self.no_reverse = config, publish_every, no_reverse
+        self.trail_steps = trail_steps
+        if frame_shape[0] != frame_channels(trail_steps):
+            raise ValueError(f"frames of {frame_shape[0]} channels, but a trail of {trail_steps} poses makes "
+                             f"{frame_channels(trail_steps)}")
         self.learner = DQNLearner(config, channels=frames * frame_shape[0], size=frame_shape[1], seed=seed)
         self.replay = ReplayBuffer(config.buffer_size, frame_shape=frame_shape, frames=frames, n_step=config.n_step,
                                    gamma=config.gamma, prioritized=config.prioritized, alpha=config.alpha,
@@ -331,7 +341,7 @@ class StreamTrainer:
     def weights(self) -> tuple[int, bytes]:
         """(the next version, the policy checkpoint as bytes)."""
         self.version += 1
-        return self.version, weights_bytes(self.learner, self.no_reverse)
+        return self.version, weights_bytes(self.learner, self.no_reverse, self.trail_steps)
 
     def checkpoint(self, out: Path) -> None:
         """checkpoint.pt (the learner, to resume) and model.pt (the policy), as `mav-explore train` writes them."""
@@ -341,7 +351,7 @@ class StreamTrainer:
         out.mkdir(parents=True, exist_ok=True)
         state = {"learner": self.learner.state_dict(), "version": self.version}
         write_atomically(out / "checkpoint.pt", lambda p: torch.save(state, p))
-        policy = policy_checkpoint(self.learner, self.no_reverse)
+        policy = policy_checkpoint(self.learner, self.no_reverse, self.trail_steps)
         write_atomically(out / "model.pt", lambda p: torch.save(policy, p))
 
 
@@ -355,22 +365,34 @@ class Answer:
 
 
 class PolicyServer:
-    """Greedy actions from the newest accepted weights. Inputs are (2 * frames, size, size) stacks: given
-    whole, or built here from raw submaps with a frame stack per actor (thesis preprocessing, normalised with the
-    submap's own truncation). Every weight swap replaces one reference to a fully built LoadedPolicy."""
+    """Greedy actions from the newest accepted weights. Inputs are (channels * frames, size, size) stacks: given
+    whole, or built here from raw submaps with an observation stack per actor (thesis preprocessing, normalised
+    with the submap's own truncation; with `trail_steps`, the actor's path drawn from the submaps' origins).
+    Every weight swap replaces one reference to a fully built LoadedPolicy."""
 
-    def __init__(self, frames: int = 4, size: int = 128, wall_threshold: float = DEFAULT_WALL_THRESHOLD):
-        self.frames, self.size, self.wall_threshold = frames, size, wall_threshold
+    def __init__(self, frames: int = 4, size: int = 128, wall_threshold: float = DEFAULT_WALL_THRESHOLD,
+                 trail_steps: int = 0):
+        self.frames, self.size, self.wall_threshold, self.trail_steps = frames, size, wall_threshold, trail_steps
         self.policy: LoadedPolicy | None = None
-        self._stacks: dict[int, FrameStack] = {}
+        self._stacks: dict[int, ObservationStack] = {}
+
+    @classmethod
+    def serving(cls, policy: LoadedPolicy) -> "PolicyServer":
+        """A server made for `policy`'s input, serving it."""
+        server = cls(policy.frames, policy.shape[1], trail_steps=policy.trail_steps)
+        server.accept(policy)
+        return server
 
     @property
     def shape(self) -> tuple[int, int]:
-        return (2 * self.frames, self.size)
+        return (frame_channels(self.trail_steps) * self.frames, self.size)
 
     def accept(self, policy: LoadedPolicy) -> None:
         """Serve `policy` from now on; PolicyError (the old one stays) when its input or its tensors differ from
         what this server serves."""
+        if policy.trail_steps != self.trail_steps:
+            raise PolicyError(f"weights that see a path trail of {policy.trail_steps} poses refused: this server "
+                              f"draws {self.trail_steps} (its trail_steps)")
         if policy.shape != self.shape:
             raise PolicyError(f"weights for inputs of {policy.shape[0]} x {policy.shape[1]}^2 refused: this server "
                               f"takes {self.shape[0]} x {self.shape[1]}^2 (frames {self.frames}, size {self.size})")
@@ -401,26 +423,30 @@ class PolicyServer:
         return self.act(observation.reshape(channels, size, size), last_action, collision, allowed)
 
     def act_on_submap(self, actor: int, esdf: np.ndarray, occupancy: np.ndarray, width: int, height: int,
-                      max_distance: float, last_action: int, collision: bool, allowed=None) -> Answer:
+                      max_distance: float, last_action: int, collision: bool, allowed=None,
+                      origin: tuple[float, float] | None = None, resolution: float = 0.0) -> Answer:
         """A raw submap joins `actor`'s frame stack (refilled when last_action is -1: an episode's start);
-        `allowed`: see act."""
+        `allowed`: see act; `origin`, `resolution`: see observe."""
         try:
-            observation = self.observe(actor, esdf, occupancy, width, height, max_distance, last_action, collision)
+            observation = self.observe(actor, esdf, occupancy, width, height, max_distance, last_action, collision,
+                                       origin, resolution)
         except PolicyError as exc:
             return self.answer_error(exc)
         return self.act(observation, last_action, collision, allowed)
 
     def observe(self, actor: int, esdf: np.ndarray, occupancy: np.ndarray, width: int, height: int,
-                max_distance: float, last_action: int, collision: bool) -> np.ndarray:
-        """`actor`'s stacked observation with this submap as its newest frame; PolicyError when malformed."""
+                max_distance: float, last_action: int, collision: bool, origin: tuple[float, float] | None = None,
+                resolution: float = 0.0) -> np.ndarray:
+        """`actor`'s stacked observation with this submap as its newest frame; PolicyError when malformed.
+        `origin` (the corner of the submap's cell (0, 0), x and y) and `resolution`: needed with a path trail."""
         self._check_extras(last_action, collision)
-        frame = self._frame(esdf, occupancy, width, height, max_distance)
+        submap = self._submap(esdf, occupancy, width, height, max_distance, origin, resolution)
         if last_action == EPISODE_START:
-            self._stacks[actor] = FrameStack(self.frames, frame.shape)
-            return self._stacks[actor].reset(frame)
+            self._stacks[actor] = ObservationStack(self.frames, self.size, self.trail_steps, self.wall_threshold)
+            return self._stacks[actor].reset(*submap)
         if actor not in self._stacks:
             raise PolicyError(f"unknown actor {actor}: send its episode's first submap (last_action -1) first")
-        return self._stacks[actor].push(frame)
+        return self._stacks[actor].push(*submap)
 
     def forget(self, actor: int) -> None:
         self._stacks.pop(actor, None)
@@ -431,7 +457,8 @@ class PolicyServer:
         if collision and last_action == EPISODE_START:
             raise PolicyError("collision is set but last_action is -1: a refused move must be named")
 
-    def _frame(self, esdf, occupancy, width: int, height: int, max_distance: float) -> np.ndarray:
+    def _submap(self, esdf, occupancy, width: int, height: int, max_distance: float, origin, resolution) -> tuple:
+        """ObservationStack.push's arguments, checked."""
         if (width, height) != (self.size, self.size):
             raise PolicyError(f"submap is {width} x {height} cells, this server takes {self.size} x {self.size}")
         esdf, occupancy = np.asarray(esdf, dtype=np.float32), np.asarray(occupancy, dtype=np.uint8)
@@ -444,14 +471,19 @@ class PolicyServer:
             raise PolicyError("submap ESDF holds NaN or infinite values")
         if not np.all((occupancy == UNKNOWN) | (occupancy == FREE) | (occupancy == OCCUPIED)):
             raise PolicyError("submap occupancy values must be UNKNOWN (0), FREE (1) or OCCUPIED (2)")
-        return observation_frame(esdf.reshape(height, width), occupancy.reshape(height, width), max_distance,
-                                 self.wall_threshold)
+        if self.trail_steps:
+            if origin is None or len(origin) != 2 or not all(math.isfinite(v) for v in origin):
+                raise PolicyError(f"submap origin is {origin}: this policy sees its path, drawn from the submaps' "
+                                  "origins (x and y of the corner of cell (0, 0)), which must be finite")
+            if not (math.isfinite(resolution) and resolution > 0.0):
+                raise PolicyError(f"submap resolution is {resolution}, not a positive number")
+        return (esdf.reshape(height, width), occupancy.reshape(height, width), max_distance, origin, resolution)
 
     def answer_error(self, exc: PolicyError) -> Answer:
         return Answer(version=self.policy.version if self.policy else 0, error=str(exc))
 
     def act(self, observation: np.ndarray, last_action: int, collision: bool, allowed=None) -> Answer:
-        """The greedy action on a checked (2 * frames, size, size) stack among the `allowed` moves ((4,) bool,
+        """The greedy action on a checked (channels * frames, size, size) stack among the `allowed` moves ((4,) bool,
         the shield's; all when None); the refused move is never chosen, nor the move back for a policy trained
         without it (unless it is the only one)."""
         from mav_explore_rl.learner import allowed_actions
@@ -482,9 +514,10 @@ class Driver:
         self._unanswered: tuple | None = None  # (observation, last action, collision, step id) without weights
 
     def on_result(self, episode_id: int, step_id: int, esdf, occupancy, width: int, height: int,
-                  max_distance: float, collision: bool, error: str) -> tuple[tuple[int, int] | None, Answer | None]:
+                  max_distance: float, collision: bool, error: str, origin: tuple[float, float] | None = None,
+                  resolution: float = 0.0) -> tuple[tuple[int, int] | None, Answer | None]:
         """((step id, action) of the next command, or None; the answer, or None for a result not meant for this
-        driver: one that answers somebody else's command)."""
+        driver: one that answers somebody else's command). `origin`, `resolution`: the submap's (observe)."""
         new_episode = episode_id != self._episode or step_id == 0
         if not new_episode and step_id != self._awaited:
             return None, None
@@ -494,7 +527,7 @@ class Driver:
             self._episode, self._last_action = episode_id, EPISODE_START
         try:
             observation = self.server.observe(self.ACTOR, esdf, occupancy, width, height, max_distance,
-                                              self._last_action, collision and not new_episode)
+                                              self._last_action, collision and not new_episode, origin, resolution)
         except PolicyError as exc:
             return None, self.server.answer_error(exc)
         self._unanswered = (observation, self._last_action, collision and not new_episode, step_id)

@@ -26,6 +26,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from mav_explore_mapper.interface import ACTION_TOPIC, LOCKSTEP_QOS, STEP_RESULT_TOPIC
+from mav_explore_rl.env import EnvConfig
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD
 from mav_explore_rl.shield import bits_mask
 from mav_explore_rl.trainer_node import WEIGHTS_QOS, WEIGHTS_TOPIC
@@ -50,12 +51,14 @@ class PolicyServerNode(Node):
                                  "colour below which a known cell is a wall (the environment's)", 1.0, 255.0)
         drive = declare(self, "drive", False, "follow the mapper's step_result and publish its next action")
         mapper_namespace = declare(self, "mapper_namespace", "", "namespace of the mapper to drive")
+        trail_steps = declare(self, "trail_steps", EnvConfig().trail_steps, "poses of the robot's path drawn in "
+                              "each frame (the environment's EnvConfig.trail_steps; 0: none)", 0, 10**6)
         threads = declare(self, "torch_threads", 1, "threads torch may use per request", 1, 256)
         import torch
 
         from mav_explore_rl.policy import Driver, PolicyError, PolicyServer, load_policy
         torch.set_num_threads(threads)
-        self.server = PolicyServer(frames, size, wall_threshold)
+        self.server = PolicyServer(frames, size, wall_threshold, trail_steps)
         if checkpoint == "shipped":
             from mav_explore_rl.policy import DEFAULT_MODEL
             checkpoint = str(DEFAULT_MODEL)
@@ -93,7 +96,8 @@ class PolicyServerNode(Node):
             answer = self.server.act_on_submap(
                 request.actor_id, np.frombuffer(submap.esdf, dtype=np.float32),
                 np.frombuffer(submap.occupancy, dtype=np.uint8), submap.width, submap.height, submap.max_distance,
-                request.last_action, request.collision, bits_mask(request.allowed_moves))
+                request.last_action, request.collision, bits_mask(request.allowed_moves),
+                (submap.origin.x, submap.origin.y), submap.resolution)
         if answer.error:
             self.get_logger().warning(f"get_action of actor {request.actor_id}: {answer.error}",
                                       throttle_duration_sec=5.0)
@@ -121,7 +125,7 @@ class PolicyServerNode(Node):
         self._command(*self.driver.on_result(
             msg.episode_id, msg.step_id, np.frombuffer(submap.esdf, dtype=np.float32),
             np.frombuffer(submap.occupancy, dtype=np.uint8), submap.width, submap.height, submap.max_distance,
-            msg.collision, msg.error))
+            msg.collision, msg.error, (submap.origin.x, submap.origin.y), submap.resolution))
 
     def _command(self, command, answer) -> None:
         if command is None:

@@ -9,11 +9,16 @@
 5. threshold the walls: known cells whose colour is below `wall_threshold` (default 230: the ESDF below about
    -0.1 m, i.e. inside an obstacle by more than half a 0.2 m voxel);
 6. concatenate mask and walls. Both channels are 0 or 255 (uint8), as image-based learners expect.
+
+Beyond the thesis, a third channel can show the robot's own recent path (`PathTrail`): a robot-centred window of
+an explored room looks the same whatever the robot did there, so a greedy policy on it repeats itself (squares
+in an explored room, README 2026-12-20); the trail tells it where it has been.
 """
 from __future__ import annotations
 
 from typing import Callable
 
+import cv2
 import numpy as np
 
 from mav_explore_mapper.cells import UNKNOWN
@@ -65,8 +70,45 @@ def observation_frame(esdf: np.ndarray, occupancy: np.ndarray, max_distance: flo
     return frame
 
 
+# Each pose is drawn as its 3 x 3 cells (0.6 m at 0.2 m: the robot's size), so that the 0.5 m steps join up in
+# the full-resolution centre view.
+_FOOTPRINT = np.ones((3, 3), dtype=np.uint8)
+
+
+class PathTrail:
+    """The cells of the window where the robot was in its last `steps` poses, its current one included.
+
+    Fed the corner of each window (its `submap_origin`): windows are centred on the robot's cell and snapped to
+    the mapper's grid, so a past window's corner gives the robot's past cell in the current window exactly, and
+    ROS callers need nothing the LocalMap does not carry. A bounded ring: the cost of a frame does not grow with
+    the mission's length."""
+
+    def __init__(self, steps: int, size: int):
+        if steps < 1:
+            raise ValueError(f"a trail needs at least 1 pose, got {steps}")
+        self.steps, self.size = steps, size
+        self._corners = np.zeros((steps, 2), dtype=np.float64)
+        self._count = self._next = 0
+
+    def reset(self) -> None:
+        self._count = self._next = 0
+
+    def frame(self, origin: tuple[float, float], resolution: float) -> np.ndarray:
+        """(H, W) uint8, 255 on the trail, after adding the window whose corner is `origin` (x, y)."""
+        self._corners[self._next] = origin
+        self._next = (self._next + 1) % self.steps
+        self._count = min(self._count + 1, self.steps)
+        offsets = np.rint((self._corners[:self._count] - self._corners[self._next - 1]) / resolution).astype(np.int64)
+        # The robot sits in cell (size // 2, size // 2) of every window: (row, column) = its centre + (dy, dx).
+        cells = self.size // 2 + offsets[:, ::-1]
+        inside = np.all((cells >= 0) & (cells < self.size), axis=1)
+        image = np.zeros((self.size, self.size), dtype=np.uint8)
+        image[cells[inside, 0], cells[inside, 1]] = 255
+        return cv2.dilate(image, _FOOTPRINT)
+
+
 class FrameStack:
-    """The last `frames` observation frames, oldest first, as one (frames * 2, H, W) array.
+    """The last `frames` observation frames, oldest first, as one (frames * channels, H, W) array.
 
     A reset fills every slot with the first frame, so an episode never sees frames of the one before.
     """
@@ -90,3 +132,45 @@ class FrameStack:
         order = [(self._newest + 1 + k) % self.frames for k in range(self.frames)]
         stacked = self._ring[order]
         return stacked.reshape((-1,) + stacked.shape[2:])
+
+
+def frame_channels(trail_steps: int) -> int:
+    """Channels per frame: the known mask and the walls, and the path trail when there is one."""
+    return 3 if trail_steps else 2
+
+
+class ObservationStack:
+    """One episode's stacked observation as the policy sees it, made from the mapper's submaps: the frame of each
+    (observation_frame, with the path trail as a third channel when `trail_steps`), the last `frames` of them.
+    The one definition of it for the environment, the policy server (one per actor) and the offline reader."""
+
+    def __init__(self, frames: int, size: int, trail_steps: int = 0,
+                 wall_threshold: float = DEFAULT_WALL_THRESHOLD, denoiser: DenoiseFn | None = None):
+        self.channels = frame_channels(trail_steps)
+        self.wall_threshold, self.denoiser = wall_threshold, denoiser
+        self._stack = FrameStack(frames, (self.channels, size, size))
+        self._trail = PathTrail(trail_steps, size) if trail_steps else None
+
+    def reset(self, esdf: np.ndarray, occupancy: np.ndarray, max_distance: float,
+              origin: tuple[float, float] | None = None, resolution: float = 0.0) -> np.ndarray:
+        """The first observation of an episode; `origin` (the corner of the submap's cell (0, 0)) and
+        `resolution` are needed with a trail only."""
+        if self._trail is not None:
+            self._trail.reset()
+        return self._stack.reset(self._frame(esdf, occupancy, max_distance, origin, resolution))
+
+    def push(self, esdf: np.ndarray, occupancy: np.ndarray, max_distance: float,
+             origin: tuple[float, float] | None = None, resolution: float = 0.0) -> np.ndarray:
+        return self._stack.push(self._frame(esdf, occupancy, max_distance, origin, resolution))
+
+    def observation(self) -> np.ndarray:
+        return self._stack.observation()
+
+    def _frame(self, esdf, occupancy, max_distance, origin, resolution) -> np.ndarray:
+        frame = observation_frame(esdf, occupancy, max_distance, self.wall_threshold, self.denoiser)
+        if self._trail is None:
+            return frame
+        if origin is None or not resolution > 0:
+            raise ValueError("this observation shows the robot's path: every submap's origin and resolution are "
+                             "needed")
+        return np.concatenate([frame, self._trail.frame(origin, resolution)[None]])

@@ -26,6 +26,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
 
+from mav_explore_rl.env import EnvConfig
+from mav_explore_rl.preprocessing import frame_channels
 from mav_explore_ros.runtime import StartupError, declare, spin_node
 
 TRANSITIONS_TOPIC = "transitions"
@@ -82,8 +84,11 @@ class TrainerNode(Node):
         size = declare(self, "submap_size", 128, "cells per side of the actors' submaps", 8, 4096)
         seed = declare(self, "seed", 0, "seed of the network and the replay sampling", 0, 2**31 - 1)
         threads = declare(self, "torch_threads", 1, "threads torch may use for updates", 1, 256)
-        no_reverse = declare(self, "no_reverse", True, "the actors mask the move back (env_node's default rules): "
-                             "its models say so, and missions serve them so")
+        rules = EnvConfig()  # env_node's
+        no_reverse = declare(self, "no_reverse", rules.no_reverse, "the actors mask the move back (env_node's "
+                             "default rules): its models say so, and missions serve them so")
+        trail_steps = declare(self, "trail_steps", rules.trail_steps, "poses of the path trail in the actors' "
+                              "frames (env_node's default rules; 0: none): its models say so", 0, 10**6)
         try:
             config = LearnerConfig(**settings)
         except ValueError as exc:
@@ -93,8 +98,8 @@ class TrainerNode(Node):
         from mav_explore_rl.policy import StreamTrainer
         torch.set_num_threads(threads)
         try:
-            self.trainer = StreamTrainer(config, (2, size, size), frames, actors, self.publish_every, seed,
-                                         no_reverse)
+            self.trainer = StreamTrainer(config, (frame_channels(trail_steps), size, size), frames, actors,
+                                         self.publish_every, seed, no_reverse, trail_steps)
         except ValueError as exc:
             raise StartupError(f"trainer settings refused: {exc}") from exc
         self.output = Path(output) if output else None

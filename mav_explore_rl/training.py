@@ -102,9 +102,9 @@ def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def newest_frames(observations: np.ndarray) -> np.ndarray:
-    """(N, 2, H, W): the newest frame of each stacked observation (the last two channels)."""
-    return observations[:, -2:]
+def newest_frames(observations: np.ndarray, channels: int) -> np.ndarray:
+    """(N, channels, H, W): the newest frame of each stacked observation (its last `channels` channels)."""
+    return observations[:, -channels:]
 
 
 def _make_env(world: str, config: EnvConfig) -> MavExploreEnv:
@@ -142,11 +142,13 @@ def write_atomically(path: Path, save) -> None:
     os.replace(temporary, path)
 
 
-def policy_checkpoint(learner: DQNLearner, no_reverse: bool = False) -> dict:
-    """What a policy server needs: the online network, its config and input shape (a few MB), and whether it
-    was trained with the move back masked (EnvConfig.no_reverse), so that a mission masks it too."""
+def policy_checkpoint(learner: DQNLearner, no_reverse: bool = False, trail_steps: int = 0) -> dict:
+    """What a policy server needs: the online network, its config and input shape (a few MB), whether it was
+    trained with the move back masked (EnvConfig.no_reverse), so that a mission masks it too, and the poses of
+    its path trail (EnvConfig.trail_steps), so that a server draws the same frames."""
     return {"format": "mav_explore_dqn/1", "config": dataclasses.asdict(learner.config), "shape": learner.shape,
-            "online": learner.online.state_dict(), "steps": learner.steps, "no_reverse": bool(no_reverse)}
+            "online": learner.online.state_dict(), "steps": learner.steps, "no_reverse": bool(no_reverse),
+            "trail_steps": int(trail_steps)}
 
 
 class Trainer:
@@ -165,8 +167,11 @@ class Trainer:
         self.config = learner_config
         device = "cuda" if run.device == "auto" and torch.cuda.is_available() else \
             ("cpu" if run.device == "auto" else run.device)
-        self.learner = DQNLearner(learner_config, device=device, seed=run.seed)
-        self.replay = ReplayBuffer(learner_config.buffer_size, frames=4, n_step=learner_config.n_step,
+        channels = run.env_config.frame_channels
+        self.learner = DQNLearner(learner_config, channels=run.env_config.frames * channels, device=device,
+                                  seed=run.seed)
+        self.replay = ReplayBuffer(learner_config.buffer_size, frame_shape=(channels, 128, 128),
+                                   frames=run.env_config.frames, n_step=learner_config.n_step,
                                    gamma=learner_config.gamma, prioritized=learner_config.prioritized,
                                    alpha=learner_config.alpha, beta0=learner_config.beta0,
                                    actors=run.envs + 1)  # the last actor stream: the teacher's demonstrations
@@ -188,14 +193,15 @@ class Trainer:
         return self._writer
 
     def checkpoint(self) -> None:
-        run = {**dataclasses.asdict(self.run_config), "env_config": dataclasses.asdict(self.run_config.env_config)}
+        rules = self.run_config.env_config
+        run = {**dataclasses.asdict(self.run_config), "env_config": dataclasses.asdict(rules)}
         state = {"learner": self.learner.state_dict(), "run": run,
                  "episodes": self.episodes, "evaluations": self.evaluations}
         if self.run_config.save_replay:
             state["replay"] = self.replay.state_dict()
         write_atomically(self.out / "checkpoint.pt", lambda p: torch.save(state, p))
         write_atomically(self.out / "model.pt", lambda p: torch.save(
-            policy_checkpoint(self.learner, self.run_config.env_config.no_reverse), p))
+            policy_checkpoint(self.learner, rules.no_reverse, rules.trail_steps), p))
         write_atomically(self.out / "evaluations.json",
                          lambda p: p.write_text(json.dumps(self.evaluations, indent=1)))
 
@@ -222,6 +228,7 @@ class Trainer:
         them alone (see the module docstring)."""
         from mav_explore_rl.teacher import FrontierTeacher
         run, actor = self.run_config, self.run_config.envs
+        channels = run.env_config.frame_channels
         env = _make_env(run.world, run.env_config)
         rng = np.random.default_rng(run.seed + 7_919)
         bar = tqdm(total=run.demo_steps, unit="step", disable=not run.progress, dynamic_ncols=True,
@@ -231,11 +238,11 @@ class Trainer:
             if done:
                 observation, info = env.reset(seed=int(rng.integers(2**31 - 1)))
                 teacher = FrontierTeacher()
-                self.replay.start_episode(actor, observation[-2:], allowed=mask_bits(info["allowed"]))
+                self.replay.start_episode(actor, observation[-channels:], allowed=mask_bits(info["allowed"]))
             action = teacher.act(env, info)
             observation, reward, terminated, truncated, info = env.step(action)
             done = terminated or truncated or steps + 1 == run.demo_steps
-            self.replay.add(actor, action, float(reward), observation[-2:], bool(terminated), done and not terminated,
+            self.replay.add(actor, action, float(reward), observation[-channels:], bool(terminated), done and not terminated,
                             int(info["last_action"]), bool(info["collision"]), mask_bits(info["allowed"]),
                             demonstration=True)
             steps += 1
@@ -266,7 +273,8 @@ class Trainer:
         envs = vector_env([partial(_make_env, run.world, run.env_config) for _ in range(run.envs)],
                           autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         observations, infos = envs.reset(seed=run.seed + learner.steps)
-        for i, frame in enumerate(newest_frames(observations)):
+        channels = run.env_config.frame_channels
+        for i, frame in enumerate(newest_frames(observations, channels)):
             self.replay.start_episode(i, frame, allowed=mask_bits(infos["allowed"][i]))
         returns = np.zeros(run.envs)
         bar = tqdm(total=run.steps, initial=min(learner.steps, run.steps), unit="step", disable=not run.progress,
@@ -289,11 +297,11 @@ class Trainer:
                     final = infos["final_obs"][i] if done else observations[i]
                     step_info = infos["final_info"] if done else infos
                     # The next state's last move: the policy's, or the global planner's after a hand-over.
-                    self.replay.add(i, int(actions[i]), float(rewards[i]), final[-2:], bool(terminated[i]),
+                    self.replay.add(i, int(actions[i]), float(rewards[i]), final[-channels:], bool(terminated[i]),
                                     bool(truncated[i]), int(step_info["last_action"][i]),
                                     bool(step_info["collision"][i]), mask_bits(step_info["allowed"][i]))
                     if done:
-                        self.replay.start_episode(i, observations[i][-2:], allowed=mask_bits(infos["allowed"][i]))
+                        self.replay.start_episode(i, observations[i][-channels:], allowed=mask_bits(infos["allowed"][i]))
                         self._episode_done(float(returns[i]), float(infos["final_info"]["coverage"][i]))
                         returns[i] = 0.0
                 self._learn(before)

@@ -87,7 +87,7 @@ def test_training_learns_and_writes_a_checkpoint_with_its_sidecar(tmp_path, one_
     assert smoothed.shape == (128, 128) and 0.0 <= smoothed.min() and smoothed.max() <= 1.0
     env = MavExploreEnv(world="rooms:seed=1", denoiser=str(path))
     obs, _ = env.reset(seed=0)
-    assert obs.shape == (8, 128, 128)
+    assert obs.shape == (12, 128, 128)
 
 
 def test_a_bad_checkpoint_is_refused_clearly(tmp_path):

@@ -253,6 +253,30 @@ def test_no_reverse_masks_the_move_back_unless_it_is_the_only_one(small_room):
     assert reverses >= 5 and refused >= 1, (reverses, refused)
 
 
+def test_the_path_trail_marks_the_cells_of_the_last_poses_and_a_reset_clears_it(small_room):
+    """trail_steps: a third channel per frame with the robot's cells (3 x 3 around each) in its last poses,
+    placed in the window from the pose alone; the oldest poses leave the ring; a new episode starts afresh."""
+    env = MavExploreEnv(world=small_room, denoiser=None, trail_steps=3, no_reverse=False, frontier_shaping=0.0)
+    observation, info = env.reset(seed=4)
+    assert observation.shape == (12, 128, 128) and env.observation_space.contains(observation)
+    assert np.flatnonzero(observation[2].ravel()).size == 9  # the spawn alone, in every stacked frame
+    poses = [info["pose"][:2]]
+    for move in [UP, RIGHT, RIGHT, DOWN]:
+        observation, _, _, _, info = env.step(move)
+        if not info["collision"]:
+            poses.append(info["pose"][:2])
+    assert len(poses) >= 4
+    expected = np.zeros((128, 128), dtype=bool)
+    here = np.floor(np.array(poses[-1]) / 0.2).astype(int)
+    for pose in poses[-3:]:
+        column, row = np.floor(np.array(pose) / 0.2).astype(int) - here + 64
+        expected[row - 1:row + 2, column - 1:column + 2] = True
+    assert ((observation[-1] > 0) == expected).all()
+    assert set(np.unique(observation[-1])) == {0, 255}
+    observation, _ = env.reset(seed=5)
+    assert np.flatnonzero(observation[-1].ravel()).size == 9
+
+
 def test_worlds_change_on_schedule_and_seeds_fix_everything():
     env = MavExploreEnv(world="rooms", world_change_steps=30, max_episode_steps=20)
     _, info = env.reset(seed=4)
@@ -279,14 +303,14 @@ def test_registered_checked_and_vectorised():
         from stable_baselines3.common.env_checker import check_env
         check_env(env.unwrapped)
     obs, info = env.reset(seed=0)
-    assert obs.shape == (8, 128, 128) and obs.dtype == np.uint8 and set(np.unique(obs)) <= {0, 255}
+    assert obs.shape == (12, 128, 128) and obs.dtype == np.uint8 and set(np.unique(obs)) <= {0, 255}
     assert {"new_voxels", "collision", "coverage", "coverage_connected", "pose"} <= set(info)
     with pytest.warns(UserWarning, match="render_mode='rgb_array'"):
         assert env.render() is None
     vec = gym.make_vec("MavExplore-v0", num_envs=2, vectorization_mode="sync", world="rooms")
     obs, _ = vec.reset(seed=5)
     obs, rewards, terminated, truncated, infos = vec.step(np.array([UP, DOWN]))
-    assert obs.shape == (2, 8, 128, 128) and rewards.shape == (2,)
+    assert obs.shape == (2, 12, 128, 128) and rewards.shape == (2,)
     vec.close()
     with pytest.raises(ValueError, match="not one of"):
         env.unwrapped.step(7)
@@ -326,11 +350,13 @@ def test_render_draws_the_newest_frame_with_up_as_plus_y():
         obs, *_ = env.step(action)
     image = env.render()
     assert image.shape == (128, 128, 3) and image.dtype == np.uint8
-    known, walls = obs[-2], obs[-1]
-    expected = np.full(known.shape, 128, dtype=np.uint8)  # unknown: grey
+    known, walls, trail = obs[-3], obs[-2], obs[-1]
+    expected = np.full(known.shape + (3,), 128, dtype=np.uint8)  # unknown: grey
     expected[known > 0] = 255
     expected[walls > 0] = 0
-    assert (image == expected[::-1, :, None]).all(), "not the newest frame, flipped so that up is +y"
+    expected[(trail > 0) & (walls == 0)] = (60, 120, 255)  # the path trail: blue
+    assert (trail[63:66, 63:66] > 0).all()  # where the robot is
+    assert (image == expected[::-1]).all(), "not the newest frame, flipped so that up is +y"
     assert {0, 128, 255} <= set(np.unique(image))
 
 
@@ -385,7 +411,7 @@ def test_a_mapper_killed_mid_episode_is_a_clear_error_and_reset_works_once_it_is
         start_node("mapper_node")
         env.transport.client.timeout = 30.0
         obs, info = env.reset(seed=1)
-        assert obs.shape == (8, 128, 128) and info["known_voxels"] > 0
+        assert obs.shape == (12, 128, 128) and info["known_voxels"] > 0
         assert env.step(DOWN)[4]["episode_step"] == 1
     finally:
         env.close()

@@ -136,7 +136,7 @@ def test_demonstrations_enter_the_replay_with_their_flag_and_their_margin_loss(t
     assert flags[:120].sum() >= 118 and not flags[121:].any()  # the teacher's steps first, then the learner's
     assert trainer.learner.steps == 160
     batch = replay.sample(64, np.random.default_rng(0), pool=4, centre=True)
-    assert batch.demonstrations.any() and batch.observations.shape == (64, 16, 32, 32)
+    assert batch.demonstrations.any() and batch.observations.shape == (64, 24, 32, 32)  # 4 frames x 3, two views
     # The large-margin loss: max_a [Q(s, a) + 0.8 (a != a_E)] - Q(s, a_E), only on demonstrations.
     q = torch.tensor([[1.0, 2.0, 0.0, 0.0], [1.0, 2.0, 0.0, 0.0]])
     batch.demonstrations = np.array([True, False])

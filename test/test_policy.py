@@ -180,6 +180,36 @@ def test_a_model_trained_without_the_move_back_is_served_without_it():
     assert reverses > 0, "the plain policy must choose the move back sometimes for the test to mean anything"
 
 
+def test_a_model_with_a_path_trail_is_served_the_frames_the_environment_made():
+    """A model.pt says how long its trail is; a server made for it draws the trail from the submaps' origins
+    exactly as the environment does (the same stacked observation, step by step), refuses weights of another
+    trail and a submap without a usable origin, naming them."""
+    from mav_explore_rl.env import MavExploreEnv
+    env = MavExploreEnv(world="rooms:seed=4", denoiser=None, trail_steps=6)  # a short ring: poses leave it
+    learner = StreamTrainer(SMALL, (3, 128, 128), frames=4, actors=1, trail_steps=6).learner
+    server = PolicyServer.serving(load_policy(weights_bytes(learner, trail_steps=6)))
+    assert (server.policy.trail_steps, server.shape) == (6, (12, 128))
+    observation, info = env.reset(seed=1)
+    last, moved = -1, 0
+    for step in range(25):
+        output = env._last_output
+        served = server.observe(0, output.esdf, output.occupancy, 128, 128, output.max_distance, last,
+                                bool(info["collision"]) and last >= 0, output.submap_origin, output.resolution)
+        np.testing.assert_array_equal(served, observation)
+        last = server.act(served, last, bool(info["collision"]), info["allowed"]).action
+        observation, _, terminated, truncated, info = env.step(last)
+        moved += not info["collision"]
+        assert not (terminated or truncated)
+    assert moved > 10 and np.count_nonzero(observation[-1]) > 9 * 4  # the trail shows several poses
+    with pytest.raises(PolicyError, match="path trail of 0 poses refused: this server draws 6"):
+        server.accept(load_policy(weights_bytes(trainer().learner)))
+    esdf, occupancy = random_submap(np.random.default_rng(0))
+    answer = server.act_on_submap(1, esdf, occupancy, 128, 128, 2.0, -1, False, None, (float("nan"), 0.0), 0.2)
+    assert "submap origin is (nan, 0.0)" in answer.error
+    assert "resolution is 0.0" in server.act_on_submap(1, esdf, occupancy, 128, 128, 2.0, -1, False, None,
+                                                       (0.0, 0.0), 0.0).error
+
+
 # -------------------------------------------------------------------------------------------------- transitions
 def episodes(rng, steps: int, actors: int = 2):
     """(actor, kind, arguments) events of interleaved random episodes; every frame with random allowed moves."""

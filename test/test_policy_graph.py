@@ -16,6 +16,7 @@ import pytest
 import torch
 from conftest import wait_until
 
+from mav_explore_rl.env import EnvConfig
 from mav_explore_rl.learner import LearnerConfig
 from mav_explore_rl.policy import (SendWindow, StreamTrainer, TransitionBatcher, TransitionFeeder, load_policy,
                                    weights_bytes)
@@ -27,18 +28,21 @@ SMALL = LearnerConfig(hidden=16, pool=8, buffer_size=1000, learning_starts=50, b
                       target_update=200)
 SMALL_ARGS = ["-p", "hidden:=16", "-p", "pool:=8", "-p", "buffer_size:=1000", "-p", "learning_starts:=50", "-p",
               "batch_size:=8", "-p", "target_update:=200"]
-OBSERVATION_SIZE = 8 * 128 * 128
+RULES = EnvConfig()  # env_node's, which policy_server_node and trainer_node take by default
+CHANNELS = 4 * RULES.frame_channels  # of a stacked observation
+OBSERVATION_SIZE = CHANNELS * 128 * 128
 TIMEOUT_S = 120.0
 
 
 def learner_of(seed: int, config: LearnerConfig = SMALL):
-    return StreamTrainer(config, (2, 128, 128), frames=4, actors=1, seed=seed).learner
+    return StreamTrainer(config, (RULES.frame_channels, 128, 128), frames=4, actors=1, seed=seed,
+                         trail_steps=RULES.trail_steps).learner
 
 
 def weights_message(learner, version: int):
     from mav_explore_msgs.msg import PolicyWeights
     msg = PolicyWeights(version=version, format=PolicyWeights.FORMAT_DQN, steps=0)
-    msg.data = array.array("B", weights_bytes(learner))
+    msg.data = array.array("B", weights_bytes(learner, trail_steps=RULES.trail_steps))
     return msg
 
 
@@ -263,7 +267,7 @@ def test_four_processes_learn_over_ros_lose_nothing_and_exit_cleanly(start_node,
     for process in reversed(processes):
         assert process.stop(signal.SIGINT, timeout=3.0) <= 3.0, f"{process.name}:\n{process.output()}"
         assert process.proc.returncode == 0, f"{process.name} exited {process.proc.returncode}:\n{process.output()}"
-    assert load_policy(out / "model.pt").shape == (8, 128)
+    assert load_policy(out / "model.pt").shape == (CHANNELS, 128)
     assert torch.load(out / "checkpoint.pt", weights_only=False)["learner"]["steps"] > SMALL.learning_starts
 
 
@@ -274,7 +278,7 @@ def test_every_answer_comes_from_one_consistent_model_during_hot_swaps(start_nod
     start_node("policy_server_node", ["-p", "checkpoint:=none"])
     publisher = weights_publisher(ros, owned)
     rng = np.random.default_rng(0)
-    observation = (rng.integers(0, 2, (8, 128, 128)) * 255).astype(np.uint8)
+    observation = (rng.integers(0, 2, (CHANNELS, 128, 128)) * 255).astype(np.uint8)
     expected = {}
     clients = ActionClients(ros, count=3)
     seen = set()
@@ -299,7 +303,7 @@ def test_malformed_requests_are_answered_with_an_error_and_it_serves_on(start_no
     requests the server uses no measurable CPU."""
     checkpoint = tmp_path / "model.pt"
     learner = learner_of(seed=1)
-    torch.save(policy_checkpoint(learner), checkpoint)
+    torch.save(policy_checkpoint(learner, trail_steps=RULES.trail_steps), checkpoint)
     server = start_node("policy_server_node", ["-p", f"checkpoint:={checkpoint}"])
     clients = ActionClients(ros)
     rng = np.random.default_rng(2)
@@ -307,6 +311,8 @@ def test_malformed_requests_are_answered_with_an_error_and_it_serves_on(start_no
     occupancy = rng.integers(0, 3, (128, 128)).astype(np.uint8)
     nan = esdf.copy()
     nan[3, 4] = np.nan
+    lost = submap_request(esdf, occupancy, -1, actor=0)
+    lost.submap.origin.x = float("nan")  # the path trail is drawn from the submaps' origins
     both = submap_request(esdf, occupancy, -1, actor=0)
     both.observation = array.array("B", bytes(OBSERVATION_SIZE))
     bad = {"observation has 100 values": observation_request(np.zeros(100)),
@@ -315,6 +321,7 @@ def test_malformed_requests_are_answered_with_an_error_and_it_serves_on(start_no
            "collision is set but last_action is -1": observation_request(np.zeros(OBSERVATION_SIZE), -1, True),
            "submap is 64 x 64 cells": submap_request(esdf[:64, :64], occupancy[:64, :64], -1, actor=0),
            "NaN": submap_request(nan, occupancy, -1, actor=0),
+           "submap origin is (nan": lost,
            "unknown actor 9": submap_request(esdf, occupancy, 2, actor=9),
            "not both": both}
     answers = clients.ask(list(bad.values()))
@@ -338,7 +345,7 @@ def test_malformed_requests_are_answered_with_an_error_and_it_serves_on(start_no
 def test_an_unusable_checkpoint_file_exits_with_code_2_naming_it(start_node, tmp_path, kind):
     checkpoint = tmp_path / f"{kind.replace(' ', '_')}.pt"
     if kind == "corrupt":
-        torch.save(policy_checkpoint(learner_of(seed=1)), checkpoint)
+        torch.save(policy_checkpoint(learner_of(seed=1), trail_steps=RULES.trail_steps), checkpoint)
         checkpoint.write_bytes(checkpoint.read_bytes()[:500])  # a truncated copy
     else:  # a network for 64 x 64 submaps, served on 128 x 128
         torch.save(policy_checkpoint(StreamTrainer(SMALL, (2, 64, 64), frames=4, actors=1).learner), checkpoint)
@@ -375,7 +382,7 @@ def test_the_policy_server_drives_a_mapper_without_env_node(start_node, ros, own
     from mav_explore_mapper.client import MapperClient
     from mav_explore_mapper.interface import LOCKSTEP_QOS
     checkpoint = tmp_path / "model.pt"
-    torch.save(policy_checkpoint(learner_of(seed=4)), checkpoint)
+    torch.save(policy_checkpoint(learner_of(seed=4), trail_steps=RULES.trail_steps), checkpoint)
     start_node("mapper_node", ["-p", "world:=rooms:seed=3"])
     start_node("policy_server_node", ["-p", f"checkpoint:={checkpoint}", "-p", "drive:=true"])
     results = []
