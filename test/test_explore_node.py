@@ -10,6 +10,7 @@ import pytest
 import torch
 from conftest import wait_until
 
+from mav_explore_rl.env import EnvConfig
 from mav_explore_rl.learner import DQNLearner, LearnerConfig
 from mav_explore_rl.training import policy_checkpoint
 
@@ -67,7 +68,9 @@ def test_a_dqn_mission_over_ros_reports_its_progress_and_ends_at_its_budget(star
     from nav_msgs.msg import Path
     from visualization_msgs.msg import MarkerArray
     model = tmp_path / "model.pt"
-    torch.save(policy_checkpoint(DQNLearner(LearnerConfig())), model)
+    rules = EnvConfig()  # the policy server's: a model for the default rules' frames (their path trail)
+    learner = DQNLearner(LearnerConfig(), channels=rules.frames * rules.frame_channels)
+    torch.save(policy_checkpoint(learner, rules.no_reverse, rules.trail_steps), model)
     paths, markers = [], []
     subscriptions = [ros.create_subscription(Path, "exploration_path", paths.append, 10),
                      ros.create_subscription(MarkerArray, "exploration_markers", markers.append, 10)]
