@@ -446,7 +446,8 @@ def test_env_node_runs_episodes_over_ros_and_publishes_observations(start_node, 
     image = images[-1]
     assert (image.height, image.width, image.encoding, image.step) == (128, 128, "rgb8", 384)
     pixels = np.frombuffer(bytes(image.data), dtype=np.uint8).reshape(128, 128, 3)
-    assert set(np.unique(pixels)) <= {0, 128, 255} and (pixels == 255).any()
+    trail = (pixels == (60, 120, 255)).all(axis=2)  # the path trail: blue (render)
+    assert set(np.unique(pixels[~trail])) <= {0, 128, 255} and (pixels == 255).any() and trail.any()
     wait_until(lambda: "episode 1:" in actor.output(), 60, "a finished episode", spin_node=ros, process=actor)
     actor.stop()
     # With a number of episodes the actor ends by itself. It may be done before a graph query would see it.
