@@ -1,8 +1,8 @@
 """MavExplore-v0: the thesis' exploration task as a Gymnasium environment.
 
-Four moves (up +y, down -y, right +x, left -x; 0.5 m). The observation is the last `frames` 2-channel binary
-frames of the local submap (known mask, walls; with `trail_steps`, the robot's recent path as a third channel),
-stacked oldest first: (8, 128, 128) uint8 by default.
+Four moves (up +y, down -y, right +x, left -x; 0.5 m). The observation is the last `frames` binary frames of the
+local submap (known mask, walls and, with `trail_steps`, the robot's recent path as a third channel), stacked
+oldest first: (12, 128, 128) uint8 by default, (8, 128, 128) under the thesis' rules.
 
 Two sets of rules (EnvConfig, ENV_PRESETS):
 - `thesis` (§3.4, §3.5): newly discovered voxels / reward_scale; a collision warning gives -20 instead, whatever
