@@ -135,6 +135,36 @@ def test_a_refused_move_is_never_repeated_greedy_or_random():
     assert unmasked.act(images[:1], [int(q.argmax())], [True], greedy=True)[0] == q.argmax()  # the ablation
 
 
+def test_greedy_q_values_are_the_mean_weight_networks_after_updates_and_loads_at_every_batch_size():
+    """The greedy path runs a trace of the network (learner._greedy_network): it must answer what the network in
+    evaluation mode answers, follow its weights as they are trained and loaded, and leave it training."""
+    learner = DQNLearner(CONFIG.replace(noisy=True, observation="extended"), channels=2 * FRAMES, size=SIZE)
+    rng = np.random.default_rng(1)
+    images = (rng.random((5, 2 * FRAMES, SIZE, SIZE)) < 0.3).astype(np.uint8) * 255
+    last, collided = np.array([-1, 0, 1, 2, 3]), np.array([False, True, False, True, False])
+
+    def mean_weight_q(batch: slice) -> np.ndarray:
+        learner.online.eval()
+        with torch.no_grad():
+            q = learner.online(*learner._tensors(images[batch], last[batch], collided[batch])).numpy()
+        learner.online.train()
+        return q
+
+    before = learner.q_values(images[:1], last[:1], collided[:1], greedy=True)
+    np.testing.assert_allclose(before, mean_weight_q(slice(0, 1)), atol=1e-6)
+    with torch.no_grad():  # an optimiser step, and a load, change the parameters in place
+        for parameter in learner.online.parameters():
+            parameter.add_(0.05 * torch.randn_like(parameter))
+    np.testing.assert_allclose(learner.q_values(images[:1], last[:1], collided[:1], greedy=True),
+                               mean_weight_q(slice(0, 1)), atol=1e-6)
+    other = DQNLearner(CONFIG.replace(noisy=True, observation="extended"), channels=2 * FRAMES, size=SIZE, seed=7)
+    learner.online.load_state_dict(other.online.state_dict())
+    after = learner.q_values(images, last, collided, greedy=True)
+    np.testing.assert_allclose(after, mean_weight_q(slice(0, 5)), atol=1e-6)
+    assert not np.allclose(after[:1], before, atol=1e-3)
+    assert learner.online.training
+
+
 def test_schedules_anneal_epsilon_and_beta():
     learner = DQNLearner(CONFIG, channels=2 * FRAMES, size=SIZE)
     assert learner.epsilon(0) == 1.0 and learner.epsilon(450) == pytest.approx(0.02)
