@@ -117,6 +117,8 @@ class DQNAgent:
         self.stopped = ""
         self._last_action, self._collision = -1, False
         self.refused = RefusedMoves()
+        from mav_explore_rl.shield import RecentPositions
+        self.recent = RecentPositions(policy.no_revisit_steps) if policy.no_revisit_steps else None
 
     def observe(self, output: StepOutput, move: Move | None) -> None:
         self._last_action = -1 if move is None else move.action
@@ -127,6 +129,11 @@ class DQNAgent:
                                                 output.resolution)
         self.refused.observe(output, move)
         self._allowed = self.refused.mask(shielded_moves(output, self.shield), output.pose)
+        if self.recent is not None:  # as the policy was trained (EnvConfig.no_revisit_steps)
+            if move is None:
+                self.recent.reset()
+            self.recent.add(output.pose)
+            self._allowed = self.recent.mask(self._allowed, output.pose)
 
     def act(self, known_map, position) -> Move:
         from mav_explore_rl.policy import PolicyError

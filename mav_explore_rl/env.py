@@ -37,7 +37,7 @@ import numpy as np
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.commands import ACTION_NAMES, StepOutput
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, DenoiseFn, ObservationStack, frame_channels
-from mav_explore_rl.shield import ALL_ALLOWED, allowed_from_output, without_reverse
+from mav_explore_rl.shield import ALL_ALLOWED, RecentPositions, allowed_from_output, without_reverse
 
 GENERATED_KINDS = ("primitives", "rooms", "maze", "forest")
 # What a world spec of several kinds draws from, each new world: "mixed" the thesis-like pair the presets were
@@ -73,6 +73,9 @@ class EnvConfig:
     # A third channel in each frame: the robot's cells in its last `trail_steps` poses (preprocessing.PathTrail;
     # 0: none, the thesis' two channels): the room it has flown through looks explored to it (README, 2026-12-20).
     trail_steps: int = 500
+    # Mask the moves back to where the robot was in its last `no_revisit_steps` poses, unless no other move is
+    # allowed (shield.RecentPositions: a greedy policy flew squares; 0: none).
+    no_revisit_steps: int = 0
 
     @property
     def frame_channels(self) -> int:
@@ -81,7 +84,8 @@ class EnvConfig:
     def __post_init__(self) -> None:
         """Refuse values no episode can be run with, naming the field."""
         whole = {"max_idle_steps": 1, "max_consecutive_collisions": 0, "max_episode_steps": 1,
-                 "world_change_steps": 0, "frames": 1, "handover_steps": 0, "trail_steps": 0}
+                 "world_change_steps": 0, "frames": 1, "handover_steps": 0, "trail_steps": 0,
+                 "no_revisit_steps": 0}
         for name, low in whole.items():
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
@@ -122,7 +126,7 @@ def env_rules(rules: str, changes: dict[str, Any] | None = None) -> EnvConfig:
 
 # Rules added to EnvConfig after runs were saved, with the value that reproduces what those runs trained under.
 # The frontier shaping came with saving `env_config`, so a run without `env_config` trained without it too.
-RULES_ADDED = {"frontier_shaping": 0.0, "no_reverse": False, "trail_steps": 0}
+RULES_ADDED = {"frontier_shaping": 0.0, "no_reverse": False, "trail_steps": 0, "no_revisit_steps": 0}
 
 
 def saved_env_changes(rules: str, saved: dict) -> dict[str, Any]:
@@ -268,6 +272,7 @@ class MavExploreEnv(gym.Env):
         self._stack = ObservationStack(self.config.frames, size, self.config.trail_steps, self.config.wall_threshold,
                                        self.denoiser)
         self.rules = EpisodeRules(self.config)
+        self._recent = RecentPositions(self.config.no_revisit_steps) if self.config.no_revisit_steps else None
         self._world: str | None = None
         self._world_steps = 0
         self._last_output: StepOutput | None = None
@@ -301,6 +306,9 @@ class MavExploreEnv(gym.Env):
             self._planner = BestPositionPlanner(planning_clearance(self.transport.config))
         self._last_action = -1
         images = self._stack.reset(*_submap(output))
+        if self._recent is not None:
+            self._recent.reset()
+            self._recent.add(output.pose)
         self._last_output = output
         return self._observation(images, output), self._info(output)
 
@@ -315,6 +323,8 @@ class MavExploreEnv(gym.Env):
         self._last_action = int(action)
         self._last_output = output
         images = self._stack.push(*_submap(output))
+        if self._recent is not None:
+            self._recent.add(output.pose)
         planned = 0
         if self.config.handover_steps:  # the best-position planner's memory of where the robot discovered what
             self._history.append((output.pose[0], output.pose[1], output.new_voxels))
@@ -340,6 +350,8 @@ class MavExploreEnv(gym.Env):
             flown += 1
             self._last_action, self._last_output = move.action, output
             images = self._stack.push(*_submap(output))
+            if self._recent is not None:
+                self._recent.add(output.pose)
             self._history.append((output.pose[0], output.pose[1], output.new_voxels))
             if output.collision:
                 self._planner.collided(start, move.action)
@@ -366,6 +378,8 @@ class MavExploreEnv(gym.Env):
                 allowed[self._last_action] = False
         elif self.config.no_reverse and self._last_action >= 0:
             allowed = without_reverse(allowed, self._last_action)
+        if self._recent is not None:
+            allowed = self._recent.mask(allowed, output.pose)
         return allowed
 
     def _info(self, output: StepOutput, planned: int = 0) -> dict:

@@ -51,13 +51,13 @@ class PolicyError(ValueError):
 
 
 # ------------------------------------------------------------------------------------------------------ weights
-def weights_bytes(learner, no_reverse: bool = False, trail_steps: int = 0) -> bytes:
+def weights_bytes(learner, no_reverse: bool = False, trail_steps: int = 0, no_revisit_steps: int = 0) -> bytes:
     """The learner's policy checkpoint (training.policy_checkpoint) as bytes."""
     import torch
 
     from mav_explore_rl.training import policy_checkpoint
     buffer = io.BytesIO()
-    torch.save(policy_checkpoint(learner, no_reverse, trail_steps), buffer)
+    torch.save(policy_checkpoint(learner, no_reverse, trail_steps, no_revisit_steps), buffer)
     return buffer.getvalue()
 
 
@@ -70,6 +70,7 @@ class LoadedPolicy:
     steps: int
     no_reverse: bool = False  # trained with the move back masked (EnvConfig.no_reverse): served so too
     trail_steps: int = 0  # its frames show the robot's path in its last poses (EnvConfig.trail_steps)
+    no_revisit_steps: int = 0  # trained with the moves back to its last poses masked: missions mask them too
 
     @property
     def frames(self) -> int:
@@ -134,7 +135,7 @@ def load_policy(source: bytes | str | Path, version: int = 0) -> LoadedPolicy:
         raise PolicyError(f"policy checkpoint {where} does not fit its own network: {exc}") from exc
     learner.online.eval()
     return LoadedPolicy(learner, int(version), int(state.get("steps", 0)), bool(state.get("no_reverse", False)),
-                        int(state.get("trail_steps", 0)))
+                        int(state.get("trail_steps", 0)), int(state.get("no_revisit_steps", 0)))
 
 
 # -------------------------------------------------------------------------------------------------- transitions
@@ -314,11 +315,13 @@ class StreamTrainer:
     weights due every `publish_every` updates."""
 
     def __init__(self, config, frame_shape: tuple[int, int, int] = (2, 128, 128), frames: int = 4, actors: int = 8,
-                 publish_every: int = 100, seed: int = 0, no_reverse: bool = False, trail_steps: int = 0):
-        """`no_reverse`, `trail_steps`: the actors' rules (EnvConfig's); the models say so, to be served so."""
+                 publish_every: int = 100, seed: int = 0, no_reverse: bool = False, trail_steps: int = 0,
+                 no_revisit_steps: int = 0):
+        """`no_reverse`, `trail_steps`, `no_revisit_steps`: the actors' rules (EnvConfig's); the models say so, to
+        be served so."""
         from mav_explore_rl.learner import DQNLearner
         self.config, self.publish_every, self.no_reverse = config, publish_every, no_reverse
-        self.trail_steps = trail_steps
+        self.trail_steps, self.no_revisit_steps = trail_steps, no_revisit_steps
         if frame_shape[0] != frame_channels(trail_steps):
             raise ValueError(f"frames of {frame_shape[0]} channels, but a trail of {trail_steps} poses makes "
                              f"{frame_channels(trail_steps)}")
@@ -341,7 +344,7 @@ class StreamTrainer:
     def weights(self) -> tuple[int, bytes]:
         """(the next version, the policy checkpoint as bytes)."""
         self.version += 1
-        return self.version, weights_bytes(self.learner, self.no_reverse, self.trail_steps)
+        return self.version, weights_bytes(self.learner, self.no_reverse, self.trail_steps, self.no_revisit_steps)
 
     def checkpoint(self, out: Path) -> None:
         """checkpoint.pt (the learner, to resume) and model.pt (the policy), as `mav-explore train` writes them."""
@@ -351,7 +354,7 @@ class StreamTrainer:
         out.mkdir(parents=True, exist_ok=True)
         state = {"learner": self.learner.state_dict(), "version": self.version}
         write_atomically(out / "checkpoint.pt", lambda p: torch.save(state, p))
-        policy = policy_checkpoint(self.learner, self.no_reverse, self.trail_steps)
+        policy = policy_checkpoint(self.learner, self.no_reverse, self.trail_steps, self.no_revisit_steps)
         write_atomically(out / "model.pt", lambda p: torch.save(policy, p))
 
 

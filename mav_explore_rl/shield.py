@@ -16,6 +16,7 @@ move is still blocked none is masked: the mapper, which checks the true world, d
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -54,6 +55,33 @@ def without_reverse(allowed: np.ndarray, last_action: int) -> np.ndarray:
     kept = np.array(allowed, dtype=bool)
     kept[last_action ^ 1] = False
     return kept if kept.any() else np.array(allowed, dtype=bool)
+
+
+class RecentPositions:
+    """The robot's last `steps` positions, to mask the moves back to them (EnvConfig.no_revisit_steps). The move
+    straight back is not the only loop of a greedy policy whose stacked frames stop changing: in explored rooms
+    the default policy of 2026-12-20 flew squares of four 0.5 m moves until the idle limit ended 9 of 20 rooms
+    episodes. Bounded, so its cost does not grow with the mission."""
+
+    def __init__(self, steps: int):
+        self._positions: deque[tuple[float, float]] = deque(maxlen=steps)
+
+    def reset(self) -> None:
+        self._positions.clear()
+
+    def add(self, pose) -> None:
+        self._positions.append((float(pose[0]), float(pose[1])))
+
+    def mask(self, allowed: np.ndarray, position, step: float = 0.5) -> np.ndarray:
+        """`allowed` less the moves of `step` metres from `position` that end within 5 cm of a recent position;
+        `allowed` itself when that leaves none (a dead end is left the way the robot came)."""
+        if not self._positions:
+            return np.array(allowed, dtype=bool)
+        recent = np.asarray(self._positions)
+        ends = np.asarray(position[:2], dtype=np.float64) + ACTION_DIRECTIONS * step
+        revisits = (np.abs(ends[:, None, :] - recent[None]).max(axis=2) < 0.05).any(axis=1)
+        kept = np.asarray(allowed, dtype=bool) & ~revisits
+        return kept if kept.any() else np.array(allowed, dtype=bool)
 
 
 def mask_bits(allowed: np.ndarray) -> int:

@@ -89,6 +89,9 @@ class TrainerNode(Node):
                              "default rules): its models say so, and missions serve them so")
         trail_steps = declare(self, "trail_steps", rules.trail_steps, "poses of the path trail in the actors' "
                               "frames (env_node's default rules; 0: none): its models say so", 0, 10**6)
+        no_revisit_steps = declare(self, "no_revisit_steps", rules.no_revisit_steps, "the actors mask the moves "
+                                   "back to their last poses (env_node's default rules; 0: none): its models say "
+                                   "so, and missions serve them so", 0, 10**6)
         try:
             config = LearnerConfig(**settings)
         except ValueError as exc:
@@ -99,7 +102,7 @@ class TrainerNode(Node):
         torch.set_num_threads(threads)
         try:
             self.trainer = StreamTrainer(config, (frame_channels(trail_steps), size, size), frames, actors,
-                                         self.publish_every, seed, no_reverse, trail_steps)
+                                         self.publish_every, seed, no_reverse, trail_steps, no_revisit_steps)
         except ValueError as exc:
             raise StartupError(f"trainer settings refused: {exc}") from exc
         self.output = Path(output) if output else None

@@ -142,13 +142,15 @@ def write_atomically(path: Path, save) -> None:
     os.replace(temporary, path)
 
 
-def policy_checkpoint(learner: DQNLearner, no_reverse: bool = False, trail_steps: int = 0) -> dict:
+def policy_checkpoint(learner: DQNLearner, no_reverse: bool = False, trail_steps: int = 0,
+                      no_revisit_steps: int = 0) -> dict:
     """What a policy server needs: the online network, its config and input shape (a few MB), whether it was
-    trained with the move back masked (EnvConfig.no_reverse), so that a mission masks it too, and the poses of
-    its path trail (EnvConfig.trail_steps), so that a server draws the same frames."""
+    trained with the move back masked (EnvConfig.no_reverse) and with the moves back to its last poses masked
+    (EnvConfig.no_revisit_steps), so that a mission masks them too, and the poses of its path trail
+    (EnvConfig.trail_steps), so that a server draws the same frames."""
     return {"format": "mav_explore_dqn/1", "config": dataclasses.asdict(learner.config), "shape": learner.shape,
             "online": learner.online.state_dict(), "steps": learner.steps, "no_reverse": bool(no_reverse),
-            "trail_steps": int(trail_steps)}
+            "trail_steps": int(trail_steps), "no_revisit_steps": int(no_revisit_steps)}
 
 
 class Trainer:
@@ -201,7 +203,7 @@ class Trainer:
             state["replay"] = self.replay.state_dict()
         write_atomically(self.out / "checkpoint.pt", lambda p: torch.save(state, p))
         write_atomically(self.out / "model.pt", lambda p: torch.save(
-            policy_checkpoint(self.learner, rules.no_reverse, rules.trail_steps), p))
+            policy_checkpoint(self.learner, rules.no_reverse, rules.trail_steps, rules.no_revisit_steps), p))
         write_atomically(self.out / "evaluations.json",
                          lambda p: p.write_text(json.dumps(self.evaluations, indent=1)))
 

@@ -21,7 +21,7 @@ from mav_explore_mapper.commands import StepOutput
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_rl.env import ENV_PRESETS, EnvConfig, EpisodeRules, MavExploreEnv, step_reward
 from mav_explore_rl.preprocessing import FrameStack, colour_map, normalise_esdf, observation_frame, wall_level
-from mav_explore_rl.shield import without_reverse
+from mav_explore_rl.shield import RecentPositions, without_reverse
 
 UP, DOWN, RIGHT, LEFT = range(4)
 FAKE_MAPPER = [sys.executable, str(Path(__file__).with_name("fake_mapper.py"))]
@@ -251,6 +251,33 @@ def test_no_reverse_masks_the_move_back_unless_it_is_the_only_one(small_room):
         reverses += bool(info["allowed"][move ^ 1] and not masked_info["allowed"][move ^ 1])
         refused += bool(info["collision"])
     assert reverses >= 5 and refused >= 1, (reverses, refused)
+
+
+def test_no_revisit_masks_the_moves_back_to_the_last_poses_and_keeps_one_when_all_would_go(small_room):
+    """no_revisit_steps: a move ending where the robot was in its last N poses is masked (a square of four moves
+    cannot close), older poses are free again, a mask that would leave nothing is kept whole, and a new episode
+    forgets the last one's poses."""
+    recent = RecentPositions(3)
+    for pose in [(0.0, 0.0), (0.0, 0.5), (0.5, 0.5)]:
+        recent.add(pose)
+    # From (0.5, 0.0): up ends at (0.5, 0.5), left at (0.0, 0.0), both visited; down and right are new.
+    assert recent.mask(np.ones(4, dtype=bool), (0.5, 0.0)).tolist() == [False, True, True, False]
+    assert recent.mask(np.array([True, False, False, True]), (0.5, 0.0)).tolist() == [True, False, False, True]
+    recent.add((0.5, 0.0))  # (0.0, 0.0) leaves the ring of 3
+    assert recent.mask(np.ones(4, dtype=bool), (0.5, 0.0)).tolist() == [False, True, True, True]
+    env = MavExploreEnv(world=small_room, frontier_shaping=0.0, denoiser=None, no_reverse=False, shield=False,
+                        no_revisit_steps=8)
+    for _ in range(2):
+        _, info = env.reset(seed=2)
+        assert info["allowed"].all()  # nothing visited yet, in either episode
+        poses = [info["pose"][:2]]
+        for move in (UP, RIGHT, DOWN):
+            _, _, _, _, info = env.step(move)
+            assert not info["collision"]
+            poses.append(info["pose"][:2])
+        assert not info["allowed"][LEFT] and not info["allowed"][UP]  # back to the spawn, back where it was
+        assert info["allowed"][DOWN] and info["allowed"][RIGHT]
+        np.testing.assert_allclose(poses[-1] + (-0.5, 0.0), poses[0])
 
 
 def test_the_path_trail_marks_the_cells_of_the_last_poses_and_a_reset_clears_it(small_room):

@@ -236,6 +236,40 @@ def test_the_mission_s_dqn_agent_never_flies_a_move_the_shield_masks():
     assert masked > 0, "the episode must have met walls for the test to mean anything"
 
 
+def test_the_mission_s_dqn_agent_masks_the_moves_back_to_its_last_poses_when_its_model_was_trained_so():
+    """A model trained under no_revisit_steps says so, and a mission then never flies it back to one of its last
+    poses while another move is open; the same network without the rule does (the test can fail)."""
+    from mav_explore_mapper.commands import ACTION_DIRECTIONS
+    from mav_explore_mapper.simulation import SimulatedMapper
+    from mav_explore_mapper.worlds import make_world
+    from mav_explore_planning.agents import DQNAgent
+    from mav_explore_rl.policy import load_policy, weights_bytes
+    learner = DQNLearner(DEFAULT, seed=4)
+
+    def revisits(no_revisit_steps: int) -> int:
+        policy = load_policy(weights_bytes(learner, no_revisit_steps=no_revisit_steps))
+        assert policy.no_revisit_steps == no_revisit_steps
+        agent, mapper, count = DQNAgent(policy), SimulatedMapper(), 0
+        output, move, poses, refused = mapper.reset(4, make_world("rooms:seed=4")), None, [], set()
+        for _ in range(150):
+            agent.observe(output, move)
+            poses.append(np.asarray(output.pose[:2]))
+            move = agent.act(None, output.pose[:2])
+            ends = np.asarray(output.pose[:2]) + ACTION_DIRECTIONS * 0.5
+            back = np.array([any(np.abs(end - p).max() < 0.05 for p in poses[-8:]) for end in ends])
+            here = (round(output.pose[0] / 0.05), round(output.pose[1] / 0.05))
+            open_moves = allowed_from_output(output, 0.3) & ~back
+            open_moves &= np.array([(*here, a) not in refused for a in range(4)])
+            if back[move.action]:
+                count += 1
+                assert not (no_revisit_steps and open_moves.any()), f"flown back to {ends[move.action]}"
+            output = mapper.step(move.action)
+            if output.collision:
+                refused.add((*here, move.action))
+        return count
+    assert revisits(0) > 10 and revisits(8) < revisits(0)
+
+
 def test_the_mission_s_dqn_agent_never_tries_again_a_move_refused_from_where_it_stands():
     """A move the shield allows can still collide (an obstacle within the mapper's margin); the shipped policy,
     masked for one step only, flew two such moves in turn from spawn 0 of aws_small_warehouse_002 (2,986
