@@ -18,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mav_explore_planning.frontiers import REACH_M, FrontierMemory, frontier_mask, near_mask, nodes_near
-from mav_explore_planning.lattice import COARSE_SPACING_M, HALF_WINDOW_M, SPACING_M, Move, MoveLattice
+from mav_explore_planning.lattice import BLOCKED_SIDE_M, COARSE_SPACING_M, HALF_WINDOW_M, SPACING_M, Move, \
+    MoveLattice
 
 NO_REACHABLE_FRONTIER = "no_reachable_frontier"
 ONLY_BLACKLISTED_FRONTIERS = "only_blacklisted_frontiers"
@@ -53,16 +54,17 @@ class FrontierPlanner:
         self.blocked_moves: list[list] = []
         self.released: set[tuple[float, float, int]] = set()  # blocked moves let back in once (see below)
 
-    def _lattices(self, known: KnownMap, position, whole: bool = True):
+    def _lattices(self, known: KnownMap, position, whole: bool = True, blocked_side_m: float = BLOCKED_SIDE_M):
         """The lattices a search tries in turn (see lattice.HALF_WINDOW_M): the window around the robot, the
         coarse lattice over the whole map, the whole lattice (unless `whole` is False); the last is complete
-        when `whole`."""
+        when `whole`. `blocked_side_m`: how far beside a collided move the moves are kept out too."""
         self._forget_blocked_moves(known)
         blocked = [(x, y, action) for x, y, action, _ in self.blocked_moves]
 
         def lattice(**options) -> MoveLattice:
             return MoveLattice(known.grid, known.origin, known.resolution, position, self.needed_clearance,
-                               blocked_moves=blocked, **{"spacing": self.spacing, **options})
+                               blocked_moves=blocked, blocked_side_m=blocked_side_m,
+                               **{"spacing": self.spacing, **options})
         window = lattice(half_window_m=HALF_WINDOW_M)
         yield window
         if window.complete:
@@ -72,10 +74,11 @@ class FrontierPlanner:
         if whole:
             yield lattice()
 
-    def _search(self, known: KnownMap, position, goals_of) -> tuple[MoveLattice, tuple[int, int] | None]:
+    def _search(self, known: KnownMap, position, goals_of,
+                blocked_side_m: float = BLOCKED_SIDE_M) -> tuple[MoveLattice, tuple[int, int] | None]:
         """(the lattice, the goal node fewest moves away or None): `goals_of(lattice)` gives a lattice's goal
         nodes."""
-        for lattice in self._lattices(known, position):
+        for lattice in self._lattices(known, position, blocked_side_m=blocked_side_m):
             node = lattice.search(goals_of(lattice))
             if node is not None or lattice.complete:
                 return lattice, node
@@ -125,6 +128,11 @@ class FrontierPlanner:
         lattice, node = self._search(known, position, goals)
         if node is None and self._release_blocked_moves():
             lattice, node = self._search(known, position, goals)
+        if node is None and self.blocked_moves:
+            # Cut off by moves that collided again after their release: only they stay out, not the moves beside
+            # them. aws_bookstore, spawn 1: a move out of a 0.8 m corridor collided twice a little off its centre
+            # line, and the moves 0.1-0.2 m aside, the only way out on the lattice, were kept out with it.
+            lattice, node = self._search(known, position, goals, blocked_side_m=0.0)
         if node is None:
             near_any = near_mask(frontier, known.resolution)
             _, blacklisted = self._search(known, position, lambda lattice: nodes_near(

@@ -129,6 +129,28 @@ def test_moves_blocked_around_the_robot_are_let_back_once_rather_than_ending_the
     assert plan is None and reason == NO_REACHABLE_FRONTIER
 
 
+def test_moves_that_collide_again_beside_the_centre_of_a_narrow_passage_leave_its_centre_line_open():
+    """aws_bookstore, spawn 1: a move out of a narrow corridor collided twice, a little off its centre line, and
+    the moves beside it were kept out with it: the only way out on the lattice, so the mission ended with no
+    reachable frontier. A 0.6 m gap (centre line y = 3.1 m) in a wall is the only way to the unknown; moves
+    through it collided from 0.1 m below and above the centre line, each again after its release."""
+    known = np.full((30, 40), FREE, dtype=np.uint8)
+    known[:, 25:] = UNKNOWN
+    known[:, 15] = OCCUPIED
+    known[14:17, 15] = FREE
+    known_map, start = KnownMap(known, (0.0, 0.0), RES), np.array([1.0, 3.0])
+    planner = FrontierPlanner(RADIUS)
+    beside = [np.array([2.5, 3.0]), np.array([2.5, 3.2])]
+    for attempt in range(2):
+        for place in beside:
+            planner.collided(place, 2)
+        plan, reason = planner.plan(known_map, start)
+        assert plan is not None and reason == "", attempt
+        points, end = swept_points(start, plan.moves)
+        through = points[np.abs(points[:, 0] - 3.1) < 0.05]
+        assert through.size and np.abs(through[:, 1] - 3.1).max() < 0.05 + 1e-9, attempt  # on the centre line
+
+
 def test_a_plan_keeps_the_comfortable_clearance_where_a_way_has_it():
     """A wall with a 0.6 m door (passable with the robot's radius to the cells' centres, no more) on the
     straight way and a 1.6 m door 2 m aside: the plan takes the wide door (most collisions were moves that kept
