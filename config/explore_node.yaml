@@ -10,5 +10,6 @@ explore_node:
     max_steps: 3000               # step budget of a mission whose goal gives none
     stuck_steps: 10               # steps without discoveries before the global planner takes over
     seed: 0                       # seed of the random agent
+    no_revisit_steps: 30          # agent dqn: mask the moves back to the last poses, as the served model was trained
     start_on_launch: false        # true: run one mission at start, then exit (the demo)
     timeout: 10.0                 # seconds to wait for the mapper's or the policy server's answers

@@ -5,7 +5,7 @@ policy_server_node:
     frames: 4                  # frames per stacked observation (the environment's)
     submap_size: 128           # cells per side of the submaps served
     wall_threshold: 230.0      # colour below which a known cell is a wall (the environment's)
-    trail_steps: 500           # poses of the robot's path drawn in each frame (the environment's; 0: none)
+    trail_steps: 100           # poses of the robot's path drawn in each frame (the environment's; 0: none)
     drive: false               # true: follow the mapper's step_result and publish its next action
     mapper_namespace: ""       # the mapper to drive ("" = this node's namespace)
     torch_threads: 1

@@ -40,5 +40,5 @@ trainer_node:
     seed: 0
     torch_threads: 1
     no_reverse: true           # the actors mask the move back (env_node's rules): its models say so
-    trail_steps: 500           # poses of the path trail in the actors' frames (env_node's rules; 0: none)
-    no_revisit_steps: 0        # the actors mask the moves back to their last poses (env_node's rules; 0: none)
+    trail_steps: 100           # poses of the path trail in the actors' frames (env_node's rules; 0: none)
+    no_revisit_steps: 30       # the actors mask the moves back to their last poses (env_node's rules; 0: none)

@@ -105,6 +105,29 @@ class RefusedMoves:
         return kept if kept.any() else allowed
 
 
+class MissionMoves:
+    """The moves the dqn agent may choose in a mission after each answer: the shield's (shielded_moves), less the
+    moves refused from where it stands (RefusedMoves), less the moves back to its last `no_revisit_steps` poses
+    (shield.RecentPositions, as its model was trained: EnvConfig.no_revisit_steps; 0: none)."""
+
+    def __init__(self, no_revisit_steps: int = 0, shield: bool = True):
+        from mav_explore_rl.shield import RecentPositions
+        self.shield = shield
+        self.refused = RefusedMoves()
+        self.recent = RecentPositions(no_revisit_steps) if no_revisit_steps else None
+
+    def observe(self, output: StepOutput, move: Move | None) -> np.ndarray:
+        """(4,) bool after `output`, the answer to `move` (None: an episode's first)."""
+        self.refused.observe(output, move)
+        allowed = self.refused.mask(shielded_moves(output, self.shield), output.pose)
+        if self.recent is None:
+            return allowed
+        if move is None:
+            self.recent.reset()
+        self.recent.add(output.pose)
+        return self.recent.mask(allowed, output.pose)
+
+
 class DQNAgent:
     name = "dqn"
 
@@ -113,12 +136,9 @@ class DQNAgent:
         `shield`: mask the moves the known map shows blocked (shielded_moves)."""
         from mav_explore_rl.policy import PolicyServer
         self.server = PolicyServer.serving(policy)
-        self.shield = shield
         self.stopped = ""
         self._last_action, self._collision = -1, False
-        self.refused = RefusedMoves()
-        from mav_explore_rl.shield import RecentPositions
-        self.recent = RecentPositions(policy.no_revisit_steps) if policy.no_revisit_steps else None
+        self.moves = MissionMoves(policy.no_revisit_steps, shield)
 
     def observe(self, output: StepOutput, move: Move | None) -> None:
         self._last_action = -1 if move is None else move.action
@@ -127,13 +147,7 @@ class DQNAgent:
         self._observation = self.server.observe(0, output.esdf, output.occupancy, size, size, output.max_distance,
                                                 self._last_action, self._collision, output.submap_origin,
                                                 output.resolution)
-        self.refused.observe(output, move)
-        self._allowed = self.refused.mask(shielded_moves(output, self.shield), output.pose)
-        if self.recent is not None:  # as the policy was trained (EnvConfig.no_revisit_steps)
-            if move is None:
-                self.recent.reset()
-            self.recent.add(output.pose)
-            self._allowed = self.recent.mask(self._allowed, output.pose)
+        self._allowed = self.moves.observe(output, move)
 
     def act(self, known_map, position) -> Move:
         from mav_explore_rl.policy import PolicyError

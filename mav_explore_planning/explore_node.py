@@ -38,7 +38,7 @@ from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper import interface as mapper_names
 from mav_explore_mapper.interface import FRAME_ID
 from mav_explore_mapper.ros_messages import local_map_message, pose_message, step_output_from_message
-from mav_explore_planning.agents import AGENTS, DQN_MOVE_M, RefusedMoves, make_agent, shielded_moves
+from mav_explore_planning.agents import AGENTS, DQN_MOVE_M, MissionMoves, make_agent
 from mav_explore_planning.frontiers import frontier_mask
 from mav_explore_planning.lattice import Move, moved
 from mav_explore_planning.mission import FlownMove, Mission, MissionConfig, SubmapMosaic
@@ -51,28 +51,29 @@ PATH_TOPIC, MARKERS_TOPIC, EXPLORE_ACTION, PAUSE_SERVICE = ("exploration_path", 
                                                             "pause_exploration")
 PUBLISH_EVERY = 10  # steps between path, marker and feedback publications
 SERVER_STARTUP_S = 60.0  # how long a mission's first get_action waits for policy_server_node
+NO_REVISIT_STEPS = 30  # the shipped model's (mav_explore_rl/models/dqn.json; EnvConfig's default)
 
 
 class ServerAgent:
     """The dqn agent through policy_server_node: each answer's submap goes to `get_action` (the server keeps this
-    actor's frame stack) with the moves the shield allows, the answer's action is the move."""
+    actor's frame stack) with the moves the mission allows (MissionMoves: the server does not know the robot's
+    poses, so `no_revisit_steps` is this node's parameter), the answer's action is the move."""
     name = "dqn"
 
-    def __init__(self, transport, service: str, actor_id: int):
+    def __init__(self, transport, service: str, actor_id: int, no_revisit_steps: int = 0):
         self.transport, self.service, self.actor_id = transport, service, actor_id
         self.stopped = ""
         self._asked = False
-        self.refused = RefusedMoves()
+        self.moves = MissionMoves(no_revisit_steps)
 
     def observe(self, output, move: Move | None) -> None:
         self._output, self._move = output, move
-        self.refused.observe(output, move)
+        self._allowed = self.moves.observe(output, move)
 
     def act(self, known_map, position) -> Move:
         request = GetAction.Request(actor_id=self.actor_id, last_action=-1 if self._move is None else self._move.action,
                                     collision=bool(self._output.collision) and self._move is not None,
-                                    allowed_moves=mask_bits(self.refused.mask(shielded_moves(self._output),
-                                                                              self._output.pose)))
+                                    allowed_moves=mask_bits(self._allowed))
         request.submap = local_map_message(self._output, Header(frame_id=FRAME_ID))
         # The first request waits longer: a policy server started beside this node may still be loading torch.
         response = self.transport.call(GetAction, self.service, request,
@@ -157,6 +158,9 @@ class ExploreNode(Node):
         self.stuck_steps = declare(self, "stuck_steps", 10, "steps without discoveries before the global planner "
                                    "takes over", 1, 10**6)
         self.seed = declare(self, "seed", 0, "seed of the random agent", 0, 2**31 - 1)
+        self.no_revisit_steps = declare(self, "no_revisit_steps", NO_REVISIT_STEPS, "agent dqn: mask the moves "
+                                        "back to the robot's last poses, as the served model was trained (its "
+                                        "no_revisit_steps; the shipped model's by default; 0: none)", 0, 10**6)
         self.start_on_launch = declare(self, "start_on_launch", False, "run one mission at start, then exit")
         timeout = declare(self, "timeout", 10.0, "seconds to wait for the mapper's or policy server's answers",
                           0.1, 600.0)
@@ -256,7 +260,8 @@ class ExploreNode(Node):
         self.io = LiveMissionIO(self.transport, self.config.resolution, self.settle_scans) if self.mode == "live" \
             else RosMissionIO(self.transport, self.config.resolution)
         first = self.io.start()
-        agent = ServerAgent(self.transport, self.policy_service, 0) if self.agent_name == "dqn" else \
+        agent = ServerAgent(self.transport, self.policy_service, 0, self.no_revisit_steps) \
+            if self.agent_name == "dqn" else \
             make_agent(self.agent_name, needed, seed=self.seed)
         self.mission = Mission(self.io, agent, make_planner(planner_name, needed), config, first, needed)
         self.goal_handle = goal_handle

@@ -71,11 +71,13 @@ class EnvConfig:
     # whose stacked frames stop changing loops back and forth between two cells.
     no_reverse: bool = True
     # A third channel in each frame: the robot's cells in its last `trail_steps` poses (preprocessing.PathTrail;
-    # 0: none, the thesis' two channels): the room it has flown through looks explored to it (README, 2026-12-20).
-    trail_steps: int = 500
+    # 0: none, the thesis' two channels): the room it has flown through looks explored to it (README, 2026-12-20;
+    # 100 poses measured above 500).
+    trail_steps: int = 100
     # Mask the moves back to where the robot was in its last `no_revisit_steps` poses, unless no other move is
-    # allowed (shield.RecentPositions: a greedy policy flew squares; 0: none).
-    no_revisit_steps: int = 0
+    # allowed (shield.RecentPositions: a greedy policy flew squares and longer loops until the idle limit; as
+    # many as that limit's steps, so no loop fits in it; 0: none; README, 2026-12-20, third session).
+    no_revisit_steps: int = 30
 
     @property
     def frame_channels(self) -> int:
@@ -108,7 +110,7 @@ ENV_PRESETS = {
     "default": EnvConfig(),
     "thesis": EnvConfig(collision_reward=-20.0, idle_penalty=0.1, idle_penalty_grows=True, limits_terminate=True,
                         world_change_steps=10_000, shield=False, frontier_shaping=0.0,
-                        no_reverse=False, trail_steps=0),
+                        no_reverse=False, trail_steps=0, no_revisit_steps=0),
 }
 
 

@@ -157,7 +157,7 @@ def test_the_missions_hand_over_flies_the_planner_once_stuck_and_an_explored_wor
     within the same env step; its steps count toward the budget, its discoveries are not the policy's reward,
     and the policy goes on unstuck. With no reachable frontier left the episode terminates."""
     env = MavExploreEnv(world="rooms:seed=3", handover_steps=10, max_episode_steps=400, denoiser=None,
-                        frontier_shaping=0.0, no_reverse=False)  # rewards: the idle penalty alone; pacing allowed
+                        frontier_shaping=0.0, no_reverse=False, no_revisit_steps=0)  # the idle penalty alone; pacing
     _, info = env.reset(seed=5)
     rewards, infos, ends = [], [], []
     while not ends or ends[-1] == (False, False):  # pace left and right, as a stuck policy does
@@ -235,8 +235,10 @@ def test_no_reverse_masks_the_move_back_unless_it_is_the_only_one(small_room):
     assert without_reverse(np.array([True, True, False, False]), RIGHT).tolist() == [True, True, False, False]
     assert without_reverse(np.array([False, False, True, False]), LEFT).tolist() == [False, False, True, False]
     # Without the shield the robot can fly into the wall: the mask after a refused move is checked too.
-    plain = MavExploreEnv(world=small_room, frontier_shaping=0.0, denoiser=None, no_reverse=False, shield=False)
-    masked = MavExploreEnv(world=small_room, frontier_shaping=0.0, denoiser=None, no_reverse=True, shield=False)
+    plain = MavExploreEnv(world=small_room, frontier_shaping=0.0, denoiser=None, no_reverse=False, shield=False,
+                          no_revisit_steps=0)
+    masked = MavExploreEnv(world=small_room, frontier_shaping=0.0, denoiser=None, no_reverse=True, shield=False,
+                           no_revisit_steps=0)
     _, info = plain.reset(seed=2)
     _, masked_info = masked.reset(seed=2)
     assert masked_info["allowed"].tolist() == info["allowed"].tolist()

@@ -112,7 +112,8 @@ def test_the_shield_lets_a_robot_closer_than_its_clearance_leave_only_by_moving_
 
 def test_the_shield_works_from_the_submap_alone():
     """The same mask from the StepOutput's submap whatever the map around it: what a policy server has."""
-    env = MavExploreEnv(world="rooms:seed=2", denoiser=None, no_reverse=False)  # the shield's mask alone
+    # The shield's mask alone.
+    env = MavExploreEnv(world="rooms:seed=2", denoiser=None, no_reverse=False, no_revisit_steps=0)
     _, info = env.reset(seed=2)
     for action in [0, 0, 2, 2, 1, 3, 3, 0]:
         _, _, _, _, info = env.step(action)
@@ -268,6 +269,18 @@ def test_the_mission_s_dqn_agent_masks_the_moves_back_to_its_last_poses_when_its
                 refused.add((*here, move.action))
         return count
     assert revisits(0) > 10 and revisits(8) < revisits(0)
+
+
+def test_the_shipped_model_is_served_under_the_rules_it_was_trained_with():
+    """explore_node's agent asks policy_server_node, which does not know the robot's poses: its own
+    no_revisit_steps must be the shipped model's, which the default rules are too."""
+    from mav_explore_planning.explore_node import NO_REVISIT_STEPS
+    from mav_explore_rl.env import EnvConfig
+    from mav_explore_rl.policy import load_policy
+    shipped = load_policy(Path(mav_explore_rl.__file__).parent / "models" / "dqn.pt")
+    rules = EnvConfig()
+    assert shipped.no_revisit_steps == NO_REVISIT_STEPS == rules.no_revisit_steps
+    assert (shipped.trail_steps, shipped.no_reverse) == (rules.trail_steps, rules.no_reverse)
 
 
 def test_the_mission_s_dqn_agent_never_tries_again_a_move_refused_from_where_it_stands():
