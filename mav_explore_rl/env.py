@@ -17,12 +17,15 @@ Two sets of rules (EnvConfig, ENV_PRESETS):
   the nearest frontier of its submap, and costs as much per metre away (mav_explore_rl.shaping), so that the
   steps toward a door out of an explored room are told from the steps into its corner; the move straight back
   to the cell just left is masked (unless it is the only move allowed), since a greedy policy whose stacked
-  frames stop changing otherwise flies back and forth between two cells until the idle limit. Under the thesis'
+  frames stop changing otherwise flies back and forth between two cells until the idle limit, and so are the
+  moves back to the last 30 poses (`no_revisit_steps`): it flew squares, and longer loops past a shorter mask,
+  too. Under the thesis'
   rules a collision was 70 median discoveries and the idle penalty reached -3 a step: the mean reward per step
   was negative and Huber losses nearly L1.
 
 `info["allowed"]` holds the four moves the policy may choose: the shield's (all four without it), less the move
-the mapper just refused, or else (no_reverse) less the move back.
+the mapper just refused, or else (no_reverse) less the move back, and less the moves back to the last poses
+(no_revisit_steps); a mask that would leave no move is not applied.
 """
 from __future__ import annotations
 
