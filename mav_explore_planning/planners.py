@@ -53,6 +53,7 @@ class FrontierPlanner:
         # Moves that collided: [x, y, action, the known map when first planned around it (None until then)]
         self.blocked_moves: list[list] = []
         self.released: set[tuple[float, float, int]] = set()  # blocked moves let back in once (see below)
+        self.narrowed = False  # whether the moves beside the blocked ones were let back in (see below)
 
     def _lattices(self, known: KnownMap, position, whole: bool = True, blocked_side_m: float = BLOCKED_SIDE_M):
         """The lattices a search tries in turn (see lattice.HALF_WINDOW_M): the window around the robot, the
@@ -128,10 +129,13 @@ class FrontierPlanner:
         lattice, node = self._search(known, position, goals)
         if node is None and self._release_blocked_moves():
             lattice, node = self._search(known, position, goals)
-        if node is None and self.blocked_moves:
+        if node is None and self.blocked_moves and not self.narrowed:
             # Cut off by moves that collided again after their release: only they stay out, not the moves beside
             # them. aws_bookstore, spawn 1: a move out of a 0.8 m corridor collided twice a little off its centre
-            # line, and the moves 0.1-0.2 m aside, the only way out on the lattice, were kept out with it.
+            # line, and the moves 0.1-0.2 m aside, the only way out on the lattice, were kept out with it. Once
+            # per mission: a live robot otherwise tried a gap it cannot pass 0.1 m further along for a whole
+            # mission (945 plans in 1,500 steps) instead of ending it.
+            self.narrowed = True
             lattice, node = self._search(known, position, goals, blocked_side_m=0.0)
         if node is None:
             near_any = near_mask(frontier, known.resolution)

@@ -133,7 +133,8 @@ def test_moves_that_collide_again_beside_the_centre_of_a_narrow_passage_leave_it
     """aws_bookstore, spawn 1: a move out of a narrow corridor collided twice, a little off its centre line, and
     the moves beside it were kept out with it: the only way out on the lattice, so the mission ended with no
     reachable frontier. A 0.6 m gap (centre line y = 3.1 m) in a wall is the only way to the unknown; moves
-    through it collided from 0.1 m below and above the centre line, each again after its release."""
+    through it collided from 0.1 m below and above the centre line, each again after its release. Only once a
+    mission: when the centre line collides too, the mission ends, as before the fallback."""
     known = np.full((30, 40), FREE, dtype=np.uint8)
     known[:, 25:] = UNKNOWN
     known[:, 15] = OCCUPIED
@@ -149,6 +150,8 @@ def test_moves_that_collide_again_beside_the_centre_of_a_narrow_passage_leave_it
         points, end = swept_points(start, plan.moves)
         through = points[np.abs(points[:, 0] - 3.1) < 0.05]
         assert through.size and np.abs(through[:, 1] - 3.1).max() < 0.05 + 1e-9, attempt  # on the centre line
+    planner.collided(np.array([2.5, 3.1]), 2)  # the centre line collides too: the mission ends
+    assert planner.plan(known_map, start) == (None, NO_REACHABLE_FRONTIER)
 
 
 def test_a_plan_keeps_the_comfortable_clearance_where_a_way_has_it():
