@@ -87,6 +87,9 @@ def test_a_dqn_mission_over_ros_reports_its_progress_and_ends_at_its_budget(star
     assert answer.status == GoalStatus.STATUS_SUCCEEDED
     assert result.end_reason == "step_budget" and result.steps == 80
     assert 0.0 < result.coverage <= 1.0 and result.distance_m > 0.0
+    # Feedback and result travel on topics of their own: the last feedback may arrive after the result.
+    wait_until(lambda: feedback and feedback[-1].steps == 80, TIMEOUT_S, "the mission's last feedback",
+               spin_node=ros)
     steps = [f.steps for f in feedback]
     assert steps == sorted(steps) and steps[-1] == 80 and len(steps) >= 5
     coverages = [f.coverage for f in feedback]
