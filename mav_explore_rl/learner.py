@@ -123,7 +123,7 @@ class DQNLearner:
         self.rng = np.random.default_rng(seed)
         self.steps = 0  # environment steps seen (the schedules' clock)
         self.updates = 0
-        self._greedy_traces: dict[tuple, torch.jit.ScriptModule] = {}
+        self._traces: dict[tuple, torch.jit.ScriptModule] = {}
 
     # --------------------------------------------------------------------------------------------- schedules
     def epsilon(self, step: int | None = None) -> float:
@@ -147,31 +147,32 @@ class DQNLearner:
         return out if self.config.atoms == 1 else (out.softmax(dim=2) * self.support).sum(dim=2)
 
     def q_values(self, images, last_actions, collisions, greedy: bool = False) -> np.ndarray:
-        """(B, 4) Q-values; `greedy` uses the noisy layers' mean weights (the policy a server runs)."""
+        """(B, 4) Q-values; `greedy` uses the noisy layers' mean weights (the policy a server runs), otherwise
+        their current noise."""
         tensors = self._tensors(images, last_actions, collisions)
         with torch.no_grad():
-            network = self._greedy_network(*tensors) if greedy else self.online
-            return self._expected(network, *tensors).cpu().numpy()
+            return self._expected(self._traced_network(*tensors, greedy=greedy), *tensors).cpu().numpy()
 
-    def _greedy_network(self, images, last_actions, collisions) -> torch.jit.ScriptModule:
-        """The online network in evaluation mode (mean weights), traced once per input shape. A batch-1 decision
-        is mostly Python walking the modules: traced, it takes about 40 % less (bench `policy_ms_p50`), and no
-        switch between training and evaluation mode walks them at every decision. The trace shares the online
-        network's parameters, so updates and loaded weights reach it. (torch.jit.trace is deprecated for
-        torch.compile, which needs a C++ compiler here and takes seconds a shape.)"""
-        key = (tuple(images.shape[1:]), images.dtype)
-        if key not in self._greedy_traces:
+    def _traced_network(self, images, last_actions, collisions, greedy: bool) -> torch.jit.ScriptModule:
+        """The online network, in evaluation mode (mean weights) when `greedy`, traced once per mode and input
+        shape. A decision on a batch of one or two is mostly Python walking the modules: traced, a greedy one
+        takes about 40 % less (bench `policy_ms_p50`), and no switch between training and evaluation mode walks
+        them at every decision. The trace shares the online network's parameters and noise buffers, so updates,
+        loaded weights and new noise reach it. (torch.jit.trace is deprecated for torch.compile, which needs a
+        C++ compiler here and takes seconds a shape.)"""
+        key = (greedy, tuple(images.shape[1:]), images.dtype)
+        if key not in self._traces:
             training = self.online.training
-            self.online.eval()
+            self.online.train(not greedy)
             try:
                 with warnings.catch_warnings():  # the trace keeps this input size's branch, as it should
                     warnings.simplefilter("ignore", torch.jit.TracerWarning)
                     warnings.simplefilter("ignore", FutureWarning)
-                    self._greedy_traces[key] = torch.jit.trace(self.online, (images, last_actions, collisions),
-                                                               check_trace=False)
+                    self._traces[key] = torch.jit.trace(self.online, (images, last_actions, collisions),
+                                                        check_trace=False)
             finally:
                 self.online.train(training)
-        return self._greedy_traces[key]
+        return self._traces[key]
 
     def act(self, images, last_actions, collisions, greedy: bool = False, allowed=None) -> np.ndarray:
         """One action per observation: the best Q-value among the allowed moves (`allowed`: (B, 4) bool, the

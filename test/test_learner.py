@@ -136,7 +136,7 @@ def test_a_refused_move_is_never_repeated_greedy_or_random():
 
 
 def test_greedy_q_values_are_the_mean_weight_networks_after_updates_and_loads_at_every_batch_size():
-    """The greedy path runs a trace of the network (learner._greedy_network): it must answer what the network in
+    """The greedy path runs a trace of the network (learner._traced_network): it must answer what the network in
     evaluation mode answers, follow its weights as they are trained and loaded, and leave it training."""
     learner = DQNLearner(CONFIG.replace(noisy=True, observation="extended"), channels=2 * FRAMES, size=SIZE)
     rng = np.random.default_rng(1)
@@ -162,6 +162,32 @@ def test_greedy_q_values_are_the_mean_weight_networks_after_updates_and_loads_at
     after = learner.q_values(images, last, collided, greedy=True)
     np.testing.assert_allclose(after, mean_weight_q(slice(0, 5)), atol=1e-6)
     assert not np.allclose(after[:1], before, atol=1e-3)
+    assert learner.online.training
+
+
+def test_noisy_q_values_are_the_training_networks_with_its_current_noise():
+    """Training decisions run a trace of the network in training mode: it must answer what the network answers
+    with the noise just drawn, and follow new noise and new weights."""
+    learner = DQNLearner(CONFIG.replace(noisy=True, observation="extended"), channels=2 * FRAMES, size=SIZE)
+    rng = np.random.default_rng(2)
+    images = (rng.random((2, 2 * FRAMES, SIZE, SIZE)) < 0.3).astype(np.uint8) * 255
+    last, collided = np.array([-1, 3]), np.array([False, True])
+
+    def noisy_q() -> np.ndarray:
+        with torch.no_grad():
+            return learner.online(*learner._tensors(images, last, collided)).numpy()
+
+    answers = []
+    for change in ("noise", "noise", "weights"):
+        if change == "noise":
+            learner.online.reset_noise()
+        else:
+            with torch.no_grad():
+                for parameter in learner.online.parameters():
+                    parameter.add_(0.05 * torch.randn_like(parameter))
+        answers.append(learner.q_values(images, last, collided))
+        np.testing.assert_allclose(answers[-1], noisy_q(), atol=1e-6)
+    assert not np.allclose(answers[0], answers[1], atol=1e-4) and not np.allclose(answers[1], answers[2], atol=1e-4)
     assert learner.online.training
 
 
@@ -228,3 +254,34 @@ def test_mav_explore_train_stops_on_sigterm_with_a_checkpoint_and_resumes_from_i
                               str(stopped_at + 20)], capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["learner"]["steps"] == stopped_at + 20
+
+
+def test_a_ctrl_c_to_an_async_run_writes_its_checkpoint_and_leaves_no_worker(tmp_path):
+    """A Ctrl-C in a terminal reaches the whole process group, the environment workers of `--vector async`
+    included: the run still ends with its final checkpoint, no traceback, and no process of its group left."""
+    import os
+    import signal
+    import subprocess
+
+    from conftest import ros2_run_path
+    command = [ros2_run_path("mav-explore"), "train", "--steps", "1000000", "--envs", "2", "--vector", "async",
+               "--world", "rooms:seed=1", "--eval-every", "0", "--eval-worlds", "0", "--checkpoint-every", "0",
+               "--buffer-size", "2000", "--out", str(tmp_path / "run")]
+    run = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True, start_new_session=True)  # its own group, as a terminal's foreground job
+    try:
+        seen = ""
+        while "step/s" not in seen:  # the progress bar has drawn a rate: the workers are stepping
+            seen += run.stderr.read(64)
+            assert run.poll() is None, seen
+        os.killpg(run.pid, signal.SIGINT)
+        out, err = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.wait()
+    assert run.returncode == 0 and "interrupted: writing a checkpoint" in out, err[-2000:]
+    assert "Traceback" not in err, err[-2000:]
+    assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["learner"]["steps"] > 0
+    with pytest.raises(ProcessLookupError):  # the workers were closed with the run
+        os.killpg(run.pid, 0)
