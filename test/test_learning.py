@@ -222,7 +222,7 @@ def test_a_run_keeps_the_rules_it_trained_under_when_a_preset_changes(monkeypatc
 def test_the_mission_s_dqn_agent_never_flies_a_move_the_shield_masks():
     from mav_explore_mapper.simulation import SimulatedMapper
     from mav_explore_mapper.worlds import make_world
-    from mav_explore_planning.agents import DQNAgent
+    from mav_explore_planning.agents import SHIELD_CLEARANCE_M, DQNAgent
     from mav_explore_rl.policy import load_policy, weights_bytes
     agent = DQNAgent(load_policy(weights_bytes(DQNLearner(DEFAULT, seed=4))))
     mapper = SimulatedMapper()
@@ -230,7 +230,7 @@ def test_the_mission_s_dqn_agent_never_flies_a_move_the_shield_masks():
     for _ in range(150):
         agent.observe(output, move)
         move = agent.act(None, output.pose[:2])
-        allowed = allowed_from_output(output, 0.3)
+        allowed = allowed_from_output(output, SHIELD_CLEARANCE_M)
         assert allowed[move.action] or not allowed.any()
         masked += int((~allowed).sum())
         output = mapper.step(move.action)
@@ -243,7 +243,7 @@ def test_the_mission_s_dqn_agent_masks_the_moves_back_to_its_last_poses_when_its
     from mav_explore_mapper.commands import ACTION_DIRECTIONS
     from mav_explore_mapper.simulation import SimulatedMapper
     from mav_explore_mapper.worlds import make_world
-    from mav_explore_planning.agents import DQNAgent
+    from mav_explore_planning.agents import SHIELD_CLEARANCE_M, DQNAgent
     from mav_explore_rl.policy import load_policy, weights_bytes
     learner = DQNLearner(DEFAULT, seed=4)
 
@@ -259,7 +259,7 @@ def test_the_mission_s_dqn_agent_masks_the_moves_back_to_its_last_poses_when_its
             ends = np.asarray(output.pose[:2]) + ACTION_DIRECTIONS * 0.5
             back = np.array([any(np.abs(end - p).max() < 0.05 for p in poses[-8:]) for end in ends])
             here = (round(output.pose[0] / 0.05), round(output.pose[1] / 0.05))
-            open_moves = allowed_from_output(output, 0.3) & ~back
+            open_moves = allowed_from_output(output, SHIELD_CLEARANCE_M) & ~back
             open_moves &= np.array([(*here, a) not in refused for a in range(4)])
             if back[move.action]:
                 count += 1
