@@ -119,14 +119,12 @@ class MissionMoves:
         from mav_explore_rl.shield import RecentPositions
         self.shield = shield
         self.refused = RefusedMoves()
-        self.recent = RecentPositions(no_revisit_steps) if no_revisit_steps else None
+        self.recent = RecentPositions(no_revisit_steps)  # 0: it keeps none and masks nothing
 
     def observe(self, output: StepOutput, move: Move | None) -> np.ndarray:
         """(4,) bool after `output`, the answer to `move` (None: an episode's first)."""
         self.refused.observe(output, move)
         allowed = self.refused.mask(shielded_moves(output, self.shield), output.pose)
-        if self.recent is None:
-            return allowed
         if move is None:
             self.recent.reset()
         self.recent.add(output.pose)

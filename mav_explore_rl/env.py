@@ -277,7 +277,7 @@ class MavExploreEnv(gym.Env):
         self._stack = ObservationStack(self.config.frames, size, self.config.trail_steps, self.config.wall_threshold,
                                        self.denoiser)
         self.rules = EpisodeRules(self.config)
-        self._recent = RecentPositions(self.config.no_revisit_steps) if self.config.no_revisit_steps else None
+        self._recent = RecentPositions(self.config.no_revisit_steps)  # 0: it keeps none and masks nothing
         self._world: str | None = None
         self._world_steps = 0
         self._last_output: StepOutput | None = None
@@ -311,9 +311,8 @@ class MavExploreEnv(gym.Env):
             self._planner = BestPositionPlanner(planning_clearance(self.transport.config))
         self._last_action = -1
         images = self._stack.reset(*_submap(output))
-        if self._recent is not None:
-            self._recent.reset()
-            self._recent.add(output.pose)
+        self._recent.reset()
+        self._recent.add(output.pose)
         self._last_output = output
         return self._observation(images, output), self._info(output)
 
@@ -328,8 +327,7 @@ class MavExploreEnv(gym.Env):
         self._last_action = int(action)
         self._last_output = output
         images = self._stack.push(*_submap(output))
-        if self._recent is not None:
-            self._recent.add(output.pose)
+        self._recent.add(output.pose)
         planned = 0
         if self.config.handover_steps:  # the best-position planner's memory of where the robot discovered what
             self._history.append((output.pose[0], output.pose[1], output.new_voxels))
@@ -355,8 +353,7 @@ class MavExploreEnv(gym.Env):
             flown += 1
             self._last_action, self._last_output = move.action, output
             images = self._stack.push(*_submap(output))
-            if self._recent is not None:
-                self._recent.add(output.pose)
+            self._recent.add(output.pose)
             self._history.append((output.pose[0], output.pose[1], output.new_voxels))
             if output.collision:
                 self._planner.collided(start, move.action)
@@ -383,8 +380,7 @@ class MavExploreEnv(gym.Env):
                 allowed[self._last_action] = False
         elif self.config.no_reverse and self._last_action >= 0:
             allowed = without_reverse(allowed, self._last_action)
-        if self._recent is not None:
-            allowed = self._recent.mask(allowed, output.pose)
+        allowed = self._recent.mask(allowed, output.pose)
         return allowed
 
     def _info(self, output: StepOutput, planned: int = 0) -> dict:
