@@ -235,10 +235,10 @@ def test_every_node_exits_within_3_s_of_a_signal(start_node, ros, sig, node_argu
     """Exit code 0: a node that the signal's default action killed (-sig) did not clean up."""
     assert {"mapper_node", "env_node", "recorder_node", "replay_node"} <= set(node_executables())
     for name in node_executables():
-        # The node found on the graph must be the one started here, not one of an earlier test that is leaving.
-        wait_until(lambda: (name, "/") not in ros.get_node_names_and_namespaces(), 20,
-                   f"no other {name} on the graph", spin_node=ros)
-        process = start_node(name, node_arguments.get(name, []))
+        # A name of its own: the node found on the graph is the one started here, never one of an earlier test
+        # (a node killed there can stay listed by DDS for a minute after its process is gone).
+        unique = f"{name}_exit_{sig.name.lower()}"
+        process = start_node(name, [*node_arguments.get(name, []), "-r", f"__node:={unique}"], node_name=unique)
         seconds = process.stop(sig, timeout=3.0)
         assert seconds <= 3.0, f"{name} did not exit within 3 s of {sig.name}:\n{process.output()}"
         assert process.proc.returncode == 0, f"{name} exited with {process.proc.returncode}:\n{process.output()}"
@@ -272,7 +272,10 @@ def test_a_node_stuck_in_a_callback_is_ended_after_a_signal_showing_where_it_hun
 def test_trainer_node_given_a_signal_while_starting_exits_quietly_and_fast(start_node, ros, sig):
     """A signal as soon as trainer_node is on the graph, while it is still building its learner (importing
     torch): exit code 0 within 3 s, and nothing said about a context that is no longer valid."""
-    trainer = start_node("trainer_node")
+    # A name of its own, as above: a trainer_node still listed from an earlier test would let the signal come
+    # before this one is on the graph, before it has any handler.
+    unique = f"trainer_node_starting_{sig.name.lower()}"
+    trainer = start_node("trainer_node", ["-r", f"__node:={unique}"], node_name=unique)
     seconds = trainer.stop(sig, timeout=10.0)
     output = trainer.output()
     assert "weights version 1" not in output, "the trainer had started already: the test came too late"
