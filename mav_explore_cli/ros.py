@@ -9,8 +9,8 @@ clients with the ros2 CLI's argument order, so that a ROS user's habits carry ov
 
 Values are YAML ("{max_steps: 100}"). A name that is not on the graph is refused with the names that are (exit
 code 1), once it has not appeared within --timeout seconds. echo and hz wait as long for the topic's publishers and
-subscribe with the QoS they offer (a latched map is then received by a late joiner). A list looks at the graph for
---spin-time seconds (5: a new process needs a few seconds to discover the graph).
+subscribe with the QoS they offer (a latched map is then received by a late joiner). A list, and topic info's
+counts, look at the graph for --spin-time seconds (5: a new process needs a few seconds to discover the graph).
 """
 from __future__ import annotations
 
@@ -289,6 +289,9 @@ def topic_hz(args, node) -> int:
 def topic_info(args, node) -> int:
     name = absolute(args.topic_name)
     types = look_up(node, "topic", name, topic_types, args.timeout)
+    # Counts are a list's: the topic is on the graph with its first endpoint, and the others (the mapper's
+    # publisher behind three subscriptions, in a CI run) come in over the next seconds.
+    spin_until(node, lambda: False, args.spin_time)
 
     def endpoints():
         return node.get_publishers_info_by_topic(name), node.get_subscriptions_info_by_topic(name)
@@ -441,7 +444,7 @@ def add_parser(commands) -> None:
     def verb(group, name: str, run, help: str, aliases=()):
         sub = group.add_parser(name, help=help, aliases=list(aliases))
         sub.add_argument("--spin-time", type=float, default=SPIN_TIME_S,
-                         help=f"seconds a list looks at the graph (default {SPIN_TIME_S})")
+                         help=f"seconds a list (and topic info's counts) looks at the graph (default {SPIN_TIME_S})")
         sub.add_argument("--timeout", type=float, default=LOOKUP_TIMEOUT_S,
                          help=f"seconds to wait for a named topic (and its publishers), node, service or action to "
                               f"appear (default {LOOKUP_TIMEOUT_S})")

@@ -4,9 +4,14 @@ extent; actions become goal poses for the robot's own controller. There is no tr
 The robot's footprint is swept only along a continuous motion: not before the first scan (where the robot was
 before is unknown), and not across a jump of the odometry longer than `max_jump` (a relocalisation), so free
 space is never carved through walls the robot did not fly through.
+
+A scan is integrated at the odometry pose of its own time stamp (OdometryTrack), as tf's message filter would:
+scans and odometry come on separate best-effort topics, and pairing a scan with whichever odometry came last put
+it 0.1-0.5 m off on a loaded machine (a robot flying 5 m/s), smearing walls into frontiers that never closed.
 """
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -16,6 +21,50 @@ from mav_explore_mapper.commands import ACTION_DIRECTIONS, CommandError, StepOut
     move_length, next_step_id
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.occupancy_map import OccupancyMap
+
+
+class OdometryTrack:
+    """The odometry poses of the last `keep_ns` nanoseconds by stamp (and the one before), for the pose at a
+    scan's stamp."""
+
+    def __init__(self, keep_ns: int = 2 * 10**9):
+        self.keep_ns = keep_ns
+        self.stamps: list[int] = []
+        self.poses: list[tuple[float, float, float]] = []
+
+    def add(self, stamp_ns: int, x: float, y: float, yaw: float) -> None:
+        """Odometry in stamp order; an older stamp than the newest starts the track again (the clock went back:
+        a bag played again, a simulation reset)."""
+        if self.stamps and stamp_ns < self.stamps[-1]:
+            self.stamps, self.poses = [], []
+        self.stamps.append(stamp_ns)
+        self.poses.append((x, y, yaw))
+        # Kept: the poses of the last keep_ns, and the one before them (a scan of the window's first moments
+        # lies between the two).
+        let_go = bisect.bisect_left(self.stamps, stamp_ns - self.keep_ns) - 1
+        if let_go > 0:
+            del self.stamps[:let_go], self.poses[:let_go]
+
+    @property
+    def newest_ns(self) -> int | None:
+        return self.stamps[-1] if self.stamps else None
+
+    def waits_for(self, stamp_ns: int) -> bool:
+        """Whether no odometry at or after `stamp_ns` came yet."""
+        return not self.stamps or stamp_ns > self.stamps[-1]
+
+    def pose_at(self, stamp_ns: int) -> tuple[float, float, float] | None:
+        """The pose at `stamp_ns`: the newest odometry of that stamp, else interpolated between the two around
+        it (yaw the short way round); None when it is older than the track (or the track is empty)."""
+        if not self.stamps or stamp_ns < self.stamps[0] or stamp_ns > self.stamps[-1]:
+            return None
+        after = bisect.bisect_right(self.stamps, stamp_ns)
+        if self.stamps[after - 1] == stamp_ns:
+            return self.poses[after - 1]
+        (t0, (x0, y0, yaw0)), (t1, (x1, y1, yaw1)) = ((self.stamps[i], self.poses[i]) for i in (after - 1, after))
+        f = (stamp_ns - t0) / (t1 - t0)
+        turn = math.remainder(yaw1 - yaw0, 2 * math.pi)
+        return (x0 + f * (x1 - x0), y0 + f * (y1 - y0), math.remainder(yaw0 + f * turn, 2 * math.pi))
 
 
 class LiveMapper:

@@ -1,14 +1,16 @@
 """mapper_node: the mapper core on ROS, lockstep by step id (see the mapper contract in DESIGN.md).
 
 Simulation mode answers every `action` with one `step_result` (and the same facts on the standard topics for
-other stacks). Live mode integrates another stack's `scan` at `odom` poses instead, turns actions into `goal`
-poses for the robot's own controller, and answers with a step_result after each integrated scan.
+other stacks). Live mode integrates another stack's `scan` at the `odom` pose of the scan's stamp instead (a scan waits for the
+odometry to reach its stamp), turns actions into `goal` poses for the robot's own controller, and answers with a
+step_result after each integrated scan.
 
 Parameters: the mapper's settings, `world` and `seed` apply from the next reset on, `map_period` and
 `live_max_jump` at once; `mode` and the live map's extent are read-only (ROS refuses a change, naming them).
 """
 from __future__ import annotations
 
+import collections
 import sys
 
 import numpy as np
@@ -27,7 +29,7 @@ from mav_explore_mapper import ros_messages as conv
 from mav_explore_mapper.commands import CommandError, StepOutput
 from mav_explore_mapper.config import MapperConfig, check_setting, settings
 from mav_explore_mapper.interface import LOCKSTEP_QOS, MAP_QOS
-from mav_explore_mapper.live import LiveMapper
+from mav_explore_mapper.live import LiveMapper, OdometryTrack
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, WorldSpecError, make_world
 from mav_explore_ros.runtime import StartupError, declare, spin_node
@@ -35,6 +37,7 @@ from mav_explore_ros.runtime import StartupError, declare, spin_node
 # A world spec that cannot be built is refused with these (a spec over the cell limit is a WorldSpecError; the
 # MemoryError is for a machine that has less memory than the limit assumes).
 WORLD_ERRORS = (WorldSpecError, ValueError, MemoryError)
+WAITING_SCANS = 50  # scans held until the odometry reaches their stamps (a second of a 50 Hz laser)
 
 
 def build_world(spec: str, resolution: float) -> World:
@@ -99,7 +102,8 @@ class MapperNode(Node):
             self.goal_pub = self.create_publisher(PoseStamped, names.GOAL_TOPIC, LOCKSTEP_QOS)
             self.create_subscription(Odometry, names.ODOM_TOPIC, self._on_odom, qos_profile_sensor_data)
             self.create_subscription(LaserScan, names.SCAN_TOPIC, self._on_scan, qos_profile_sensor_data)
-            self._odom: Odometry | None = None
+            self._odometry = OdometryTrack()
+            self._waiting_scans: collections.deque[LaserScan] = collections.deque()
             self.world_spec = ""
         self.get_logger().info(f"mapper ready ({self.mode}{', world ' + repr(self.world_spec) if simulated else ''})")
 
@@ -196,18 +200,38 @@ class MapperNode(Node):
 
     # -------------------------------------------------------------------------------------------------- live mode
     def _on_odom(self, msg: Odometry) -> None:
-        self._odom = msg
+        pose = msg.pose.pose
+        self._odometry.add(stamp_ns(msg.header.stamp), pose.position.x, pose.position.y, conv.yaw_of(pose))
+        self._integrate_waiting_scans()
 
     def _on_scan(self, msg: LaserScan) -> None:
-        if self._odom is None:
-            self.get_logger().warning("scan before any odom: not integrated", throttle_duration_sec=5.0)
+        if len(self._waiting_scans) == WAITING_SCANS:
+            newest = self._odometry.newest_ns
+            self.get_logger().warning(
+                f"{WAITING_SCANS} scans wait for odometry at their stamps (the newest scan's is "
+                f"{stamp_ns(msg.header.stamp) / 1e9:.3f} s, the newest odometry's "
+                f"{'none yet' if newest is None else f'{newest / 1e9:.3f} s'}): the oldest is dropped; do both "
+                "come from one clock?", throttle_duration_sec=5.0)
+            self._waiting_scans.popleft()
+        self._waiting_scans.append(msg)
+        self._integrate_waiting_scans()
+
+    def _integrate_waiting_scans(self) -> None:
+        """Integrate, in order, the scans whose time the odometry has reached."""
+        while self._waiting_scans and not self._odometry.waits_for(stamp_ns(self._waiting_scans[0].header.stamp)):
+            self._integrate_scan(self._waiting_scans.popleft())
+
+    def _integrate_scan(self, msg: LaserScan) -> None:
+        pose = self._odometry.pose_at(stamp_ns(msg.header.stamp))
+        if pose is None:
+            self.get_logger().warning(f"a scan older than the odometry kept ({self._odometry.keep_ns / 1e9:g} s): "
+                                      "not integrated",
+                                      throttle_duration_sec=5.0)
             return
-        pose = self._odom.pose.pose
         try:
             output = self.mapper.integrate_scan(
-                pose.position.x, pose.position.y, conv.yaw_of(pose), np.asarray(msg.ranges, dtype=np.float64),
-                msg.angle_min, msg.angle_max, msg.angle_increment, msg.range_min, msg.range_max,
-                len(msg.intensities))
+                *pose, np.asarray(msg.ranges, dtype=np.float64), msg.angle_min, msg.angle_max,
+                msg.angle_increment, msg.range_min, msg.range_max, len(msg.intensities))
         except CommandError as exc:
             self._refuse(self.mapper.step_id, f"scan refused: {exc}")
             return
@@ -215,6 +239,10 @@ class MapperNode(Node):
             self.get_logger().warning(f"odometry jumped {self.mapper.last_jump:.2f} m (more than live_max_jump "
                                       f"{self.mapper.max_jump} m): no footprint swept across the jump")
         self._publish(output)
+
+
+def stamp_ns(stamp) -> int:
+    return int(stamp.sec) * 10**9 + int(stamp.nanosec)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -108,20 +108,24 @@ def sample_nodes(grid: np.ndarray, lattice: MoveLattice, origin, resolution: flo
 
 class FrontierMemory:
     """Counts, per frontier voxel, the arrivals near it after which it was still a frontier; blacklists those
-    seen ATTEMPTS_ALLOWED times, and forgets the count when the known map around the voxel changes."""
+    seen ATTEMPTS_ALLOWED times, and forgets the count when a voxel near it is discovered. Known voxels turning
+    from free to occupied and back do not count: rays grazing a wall flip its surface voxels as the robot passes,
+    and with every flip forgetting, a live robot went back and forth between two unobservable frontiers for a
+    whole mission (985 plans in 1,500 steps on a loaded machine)."""
 
     def __init__(self):
         self.attempts: np.ndarray | None = None
-        self._snapshot: np.ndarray | None = None
+        self._known: np.ndarray | None = None  # which voxels were known when last looked at
 
     def _forget_changed(self, known: np.ndarray, resolution: float) -> None:
+        now_known = known != UNKNOWN
         if self.attempts is None or self.attempts.shape != known.shape:
             self.attempts = np.zeros(known.shape, dtype=np.uint8)
-        elif self._snapshot is not None:
-            changed = known != self._snapshot
-            if changed.any():
-                self.attempts[near_mask(changed, resolution)] = 0
-        self._snapshot = known.copy()
+        elif self._known is not None:
+            discovered = now_known & ~self._known
+            if discovered.any():
+                self.attempts[near_mask(discovered, resolution)] = 0
+        self._known = now_known
 
     def blacklisted(self, known: np.ndarray, resolution: float) -> np.ndarray:
         self._forget_changed(known, resolution)

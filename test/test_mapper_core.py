@@ -12,7 +12,7 @@ from mav_explore_mapper.esdf import signed_distance
 from mav_explore_mapper import raycast
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 from mav_explore_mapper.commands import DOWN, LEFT, RIGHT, UP, CommandError, check_scan_layout
-from mav_explore_mapper.live import LiveMapper
+from mav_explore_mapper.live import LiveMapper, OdometryTrack
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, close_with_frame, make_world
 
@@ -270,6 +270,25 @@ def test_a_live_odometry_jump_across_a_wall_is_not_swept():
     assert mapper.last_jump is None
     state, _ = mapper.known_map()
     assert state[50, 61] == FREE  # x = 2.3 m, y = 0.1 m: between the two poses, beyond the last scan's reach
+
+
+def test_a_scan_takes_the_odometry_pose_of_its_own_stamp():
+    track = OdometryTrack(keep_ns=2 * 10**9)
+    assert track.waits_for(0) and track.pose_at(0) is None
+    track.add(1 * 10**9, 1.0, 0.0, 3.0)
+    track.add(2 * 10**9, 2.0, 4.0, -3.0)
+    assert not track.waits_for(2 * 10**9) and track.waits_for(2 * 10**9 + 1)  # newer than any odometry: wait
+    x, y, yaw = track.pose_at(1_500_000_000)  # between two: interpolated, the yaw the short way round
+    assert (x, y) == pytest.approx((1.5, 2.0)) and abs(yaw) == pytest.approx(math.pi, abs=1e-6)
+    assert track.pose_at(1 * 10**9) == (1.0, 0.0, 3.0)
+    track.add(2 * 10**9, 2.5, 4.0, 0.0)  # a driver that stamps twice alike: the newer of the two
+    assert track.pose_at(2 * 10**9) == (2.5, 4.0, 0.0)
+    track.add(3_500_000_000, 3.0, 4.0, 0.0)  # the poses older than 2 s before the newest are let go, but for
+    track.add(4_500_000_000, 3.0, 5.0, 0.0)  # the last of them: a scan of 2.6 s lies between it and the next
+    assert track.pose_at(1 * 10**9) is None and track.pose_at(2 * 10**9) == (2.5, 4.0, 0.0)
+    assert track.pose_at(2_750_000_000) == pytest.approx((2.75, 4.0, 0.0))
+    track.add(5, 9.0, 9.0, 0.0)  # the clock went back (a bag played again): a new track
+    assert track.pose_at(2 * 10**9) is None and track.pose_at(5) == (9.0, 9.0, 0.0)
 
 
 def test_laser_scan_layouts_that_do_not_add_up_are_refused():

@@ -249,3 +249,51 @@ def test_live_mode_maps_another_stacks_scans_and_turns_actions_into_goals(start_
     action_pub.publish(ActionCommand(step_id=1, action=ActionCommand.RIGHT))
     wait_until(lambda: goals, 10, "a goal", spin_node=ros)
     assert goals[-1].pose.position.x == pytest.approx(1.5) and goals[-1].header.frame_id == "map"
+
+
+def test_live_mode_integrates_each_scan_at_the_odometry_of_its_stamp(start_node, ros):
+    """Scans and odometry come on separate best-effort topics: a scan is placed at the odometry pose of its own
+    stamp (interpolated), not at the newest odometry, and one newer than every odometry waits for it."""
+    from mav_explore_msgs.msg import StepResult
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import LaserScan
+
+    from mav_explore_mapper.interface import LOCKSTEP_QOS
+    start_node("mapper_node", ["-p", "mode:=live", "-p", "live_width:=30.0", "-p", "live_height:=30.0",
+                               "-p", "live_origin_x:=-15.0", "-p", "live_origin_y:=-15.0"])
+    results = []
+    ros.create_subscription(StepResult, "step_result", results.append, LOCKSTEP_QOS)
+    odom_pub = ros.create_publisher(Odometry, "odom", qos_profile_sensor_data)
+    scan_pub = ros.create_publisher(LaserScan, "scan", qos_profile_sensor_data)
+    wait_until(lambda: odom_pub.get_subscription_count() and scan_pub.get_subscription_count(), 30,
+               "live-mode subscriptions", spin_node=ros)
+
+    def odom_at(seconds: float, x: float):
+        msg = Odometry()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(seconds), int(round(seconds % 1 * 1e9))
+        msg.pose.pose.position.x, msg.pose.pose.orientation.w = x, 1.0
+        return msg
+
+    def scan_at(seconds: float):
+        msg = scan_message(np.full(360, 5.0))
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(seconds), int(round(seconds % 1 * 1e9))
+        return msg
+
+    def answered_at(*messages, unlike: float | None = None):
+        """Publish the messages in turn (again, as best effort may lose some) until an answer comes whose x is
+        not `unlike` (a late answer to the messages sent before)."""
+        start = len(results)
+
+        def answer():
+            for publisher, message in messages:
+                publisher.publish(message)
+            return next((r for r in results[start:] if r.pose.position.x != unlike), None)
+        return wait_until(answer, 10, "a live step_result", spin_node=ros)
+
+    # The odometry at 1 s and at 2 s came before the scan taken at 1 s: the scan is where the robot was at 1 s.
+    assert answered_at((odom_pub, odom_at(1.0, 1.0)), (odom_pub, odom_at(2.0, 2.0)),
+                       (scan_pub, scan_at(1.0))).pose.position.x == pytest.approx(1.0)
+    # A scan at 3 s, before any odometry of 3 s: it waits, and the odometry at 4 s places it half-way.
+    assert answered_at((scan_pub, scan_at(3.0)), (odom_pub, odom_at(4.0, 4.0)),
+                       unlike=1.0).pose.position.x == pytest.approx(3.0)

@@ -78,7 +78,7 @@ def test_a_collided_move_is_kept_out_until_the_map_around_it_changes():
     assert again.moves[0].action == 0 and not planner.blocked_moves
 
 
-def test_frontiers_seen_twice_are_blacklisted_and_retried_when_the_map_around_them_changes():
+def test_frontiers_seen_twice_are_blacklisted_and_retried_when_a_voxel_near_them_is_discovered():
     known = np.full((30, 30), FREE, dtype=np.uint8)
     known[:, 20:] = UNKNOWN  # a frontier along x = 4.0 m
     memory, here = FrontierMemory(), (3.5, 3.0)
@@ -88,6 +88,10 @@ def test_frontiers_seen_twice_are_blacklisted_and_retried_when_the_map_around_th
         memory.arrived(known, RES, (0.0, 0.0), here)
     blacklisted = memory.blacklisted(known, RES)
     assert blacklisted[15, 19] and not blacklisted[0, 19]  # only the frontier within reach of the robot
+    known[14, 18] = OCCUPIED  # a grazing ray flips a known voxel beside it, and the next scan flips it back
+    assert memory.blacklisted(known, RES)[15, 19]
+    known[14, 18] = FREE
+    assert memory.blacklisted(known, RES)[15, 19]
     known[15, 20] = FREE  # something new is known beside it
     assert not memory.blacklisted(known, RES)[15, 19]
 

@@ -268,17 +268,25 @@ def test_a_node_stuck_in_a_callback_is_ended_after_a_signal_showing_where_it_hun
     assert "Timeout" in peer.output() and 'stuck_peer.py", line' in peer.output(), peer.output()
 
 
+TRIES_TO_CATCH_A_START = 5
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_trainer_node_given_a_signal_while_starting_exits_quietly_and_fast(start_node, ros, sig):
     """A signal as soon as trainer_node is on the graph, while it is still building its learner (importing
     torch): exit code 0 within 3 s, and nothing said about a context that is no longer valid."""
     # A name of its own, as above: a trainer_node still listed from an earlier test would let the signal come
-    # before this one is on the graph, before it has any handler.
-    unique = f"trainer_node_starting_{sig.name.lower()}"
-    trainer = start_node("trainer_node", ["-r", f"__node:={unique}"], node_name=unique)
-    seconds = trainer.stop(sig, timeout=10.0)
-    output = trainer.output()
-    assert "weights version 1" not in output, "the trainer had started already: the test came too late"
+    # before this one is on the graph, before it has any handler. The start lasts about a second after the node
+    # is listed, and on a loaded machine this process may see the listing later than that: such a try says
+    # nothing about a signal while starting, and the next (a bounded few) is made.
+    for attempt in range(TRIES_TO_CATCH_A_START):
+        unique = f"trainer_node_starting_{sig.name.lower()}_{attempt}"
+        trainer = start_node("trainer_node", ["-r", f"__node:={unique}"], node_name=unique)
+        seconds = trainer.stop(sig, timeout=10.0)
+        output = trainer.output()
+        if "weights version 1" not in output:
+            break
+    assert "weights version 1" not in output, f"the trainer had started already in {attempt + 1} tries"
     assert seconds <= 3.0 and trainer.proc.returncode == 0, (seconds, trainer.proc.returncode, output)
     assert "Error" not in output and "Traceback" not in output, output
 
