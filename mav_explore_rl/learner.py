@@ -35,12 +35,13 @@ OBSERVATIONS = ("thesis", "extended")
 class LearnerConfig:
     gamma: float = 0.99
     learning_rate: float = 1e-4
+    learning_rate_final_fraction: float = 1.0  # the rate falls linearly to this share of it over total_steps
     batch_size: int = 32
     buffer_size: int = 200_000
     learning_starts: int = 5_000  # environment steps before the first update
     train_freq: int = 4  # environment steps (over all actors) per update
     target_update: int = 2_000  # environment steps between target syncs
-    total_steps: int = 500_000  # what the schedules (epsilon, beta) are spread over
+    total_steps: int = 500_000  # what the schedules (epsilon, beta, learning rate) are spread over
     exploration_fraction: float = 0.1  # of total_steps, epsilon falls linearly (epsilon-greedy only)
     exploration_initial_eps: float = 1.0
     exploration_final_eps: float = 0.02
@@ -71,7 +72,7 @@ class LearnerConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"trainer setting '{name}' must be > 0, got {getattr(self, name)!r}")
         for name in ("gamma", "exploration_fraction", "exploration_initial_eps", "exploration_final_eps", "alpha",
-                     "beta0"):
+                     "beta0", "learning_rate_final_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"trainer setting '{name}' must be within [0, 1], got {getattr(self, name)!r}")
         if self.observation not in OBSERVATIONS:
@@ -132,6 +133,11 @@ class DQNLearner:
         c = self.config
         return linear_schedule(c.exploration_initial_eps, c.exploration_final_eps,
                                c.exploration_fraction * c.total_steps, self.steps if step is None else step)
+
+    def learning_rate(self, step: int | None = None) -> float:
+        c = self.config
+        return c.learning_rate * linear_schedule(1.0, c.learning_rate_final_fraction, c.total_steps,
+                                                 self.steps if step is None else step)
 
     def beta(self, step: int | None = None) -> float:
         return linear_schedule(self.config.beta0, 1.0, self.config.total_steps, self.steps if step is None else step)
@@ -233,6 +239,8 @@ class DQNLearner:
         self.optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), c.max_grad_norm)
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate()
         self.optimizer.step()
         self.updates += 1
         return {"loss": float(loss.item()), "td_errors": errors.detach().abs().cpu().numpy()}

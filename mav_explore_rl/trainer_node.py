@@ -40,11 +40,13 @@ WEIGHTS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durabi
 PROGRESS_QOS = WEIGHTS_QOS
 
 LEARNER_DESCRIPTIONS = {
-    "gamma": "discount factor", "learning_rate": "Adam learning rate", "batch_size": "transitions per update",
+    "gamma": "discount factor", "learning_rate": "Adam learning rate",
+    "learning_rate_final_fraction": "share of learning_rate it falls to, linearly, over total_steps (1: constant)",
+    "batch_size": "transitions per update",
     "buffer_size": "replay capacity in transitions", "learning_starts": "environment steps before the first update",
     "train_freq": "environment steps (over all actors) per update",
     "target_update": "environment steps between target network syncs",
-    "total_steps": "steps the epsilon and beta schedules are spread over",
+    "total_steps": "steps the epsilon, beta and learning-rate schedules are spread over",
     "exploration_fraction": "share of total_steps over which epsilon falls (epsilon-greedy only)",
     "exploration_initial_eps": "epsilon at the start", "exploration_final_eps": "epsilon at the end",
     "double": "double Q-learning", "dueling": "dueling value/advantage heads",

@@ -199,6 +199,18 @@ def test_schedules_anneal_epsilon_and_beta():
     assert DQNLearner(CONFIG.replace(noisy=True), channels=2 * FRAMES, size=SIZE).epsilon(0) == 0.0
 
 
+def test_the_learning_rate_falls_to_its_final_share_and_the_optimizer_steps_with_it():
+    assert DQNLearner(CONFIG, channels=2 * FRAMES, size=SIZE).learning_rate(10**6) == 1e-3  # constant by default
+    config = CONFIG.replace(learning_rate_final_fraction=0.1, total_steps=400, learning_starts=100)
+    learner = DQNLearner(config, channels=2 * FRAMES, size=SIZE)
+    assert learner.learning_rate(0) == 1e-3 and learner.learning_rate(200) == pytest.approx(5.5e-4)
+    trained = train_chain(config)
+    assert trained.learning_rate() == pytest.approx(1e-4)
+    assert [group["lr"] for group in trained.optimizer.param_groups] == [pytest.approx(1e-4)]
+    with pytest.raises(ValueError, match="learning_rate_final_fraction"):
+        CONFIG.replace(learning_rate_final_fraction=1.5)
+
+
 def test_a_checkpoint_resumes_with_the_same_next_actions_and_schedules():
     config = CONFIG.replace(total_steps=600, learning_starts=100)
     learner = train_chain(config, seed=3)
