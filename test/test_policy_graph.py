@@ -200,14 +200,16 @@ def test_an_actor_waits_for_the_trainer_and_never_runs_more_than_its_limit_ahead
     def on_batch(msg) -> None:
         assert msg.sequence <= allowed[0], f"batch {msg.sequence} sent, the progress allowed up to {allowed[0]}"
         batches.append(msg.sequence)
-    owned.append(ros.create_subscription(TransitionBatch, "transitions", on_batch, TRANSITIONS_QOS))
+    transitions = ros.create_subscription(TransitionBatch, "transitions", on_batch, TRANSITIONS_QOS)
+    owned.append(transitions)
     owned.append(ros.create_publisher(TrainerProgress, "trainer_progress", PROGRESS_QOS))
     progress = owned[-1]
     log = rosout_watcher(ros, owned, "env_node")
     start_node("mapper_node", ["-p", "world:=rooms:seed=2"])
     actor = start_node("env_node", ["-p", "send_transitions:=true", "-p", "transition_batch:=4", "-p",
                                     "max_batches_ahead:=2", "-p", "world:=rooms:seed=2"])
-    wait_until(lambda: any("waiting for trainer_node" in text for text in log), TIMEOUT_S, "env_node waiting",
+    wait_until(lambda: any("waiting for trainer_node" in text for text in log)
+               and transitions.get_publisher_count() >= 1, TIMEOUT_S, "env_node waiting, its publisher matched",
                spin_node=ros, process=actor)
     for trainer_id, taken, last in ((1, {}, 2), (1, {0: 3}, 5), (2, {}, 8)):
         allowed[0] = last
@@ -230,15 +232,21 @@ def test_four_processes_learn_over_ros_lose_nothing_and_exit_cleanly(start_node,
 
     from mav_explore_rl.trainer_node import PROGRESS_QOS, TRANSITIONS_QOS, WEIGHTS_QOS
     batches, weights, progress = [], [], []
-    owned.append(ros.create_subscription(TransitionBatch, "transitions", batches.append, TRANSITIONS_QOS))
+    transitions = ros.create_subscription(TransitionBatch, "transitions", batches.append, TRANSITIONS_QOS)
+    owned.append(transitions)
     owned.append(ros.create_subscription(PolicyWeights, "policy_weights", weights.append, WEIGHTS_QOS))
     owned.append(ros.create_subscription(TrainerProgress, "trainer_progress", progress.append, PROGRESS_QOS))
     out = tmp_path / "trainer"
-    processes = [start_node("mapper_node", ["-p", "world:=rooms:seed=2"]),
-                 start_node("trainer_node", [*SMALL_ARGS, "-p", "publish_every:=5", "-p", f"output:={out}"]),
-                 start_node("policy_server_node", ["-p", "checkpoint:=none"]),
-                 start_node("env_node", ["-p", "policy:=server", "-p", "send_transitions:=true", "-p",
-                                         "transition_batch:=16", "-p", "world:=rooms:seed=2"])]
+    mapper = start_node("mapper_node", ["-p", "world:=rooms:seed=2"])
+    server = start_node("policy_server_node", ["-p", "checkpoint:=none"])
+    actor = start_node("env_node", ["-p", "policy:=server", "-p", "send_transitions:=true", "-p",
+                                    "transition_batch:=16", "-p", "world:=rooms:seed=2"])
+    # The actor sends once it hears a trainer: the trainer comes after this test's subscription has matched the
+    # actor's publisher, so that the test sees every batch (a CI run under load missed the first three).
+    wait_until(lambda: transitions.get_publisher_count() >= 1, TIMEOUT_S, "env_node's transitions publisher",
+               spin_node=ros, process=actor)
+    trainer = start_node("trainer_node", [*SMALL_ARGS, "-p", "publish_every:=5", "-p", f"output:={out}"])
+    processes = [mapper, trainer, server, actor]
     served = lambda: [b.policy_version for b in batches]  # noqa: E731
     learned = 2 * SMALL.learning_starts + 400  # steps: 100 updates past the start of learning
     wait_until(lambda: len(set(served()) - {0}) >= 3 and progress and progress[-1].steps >= learned, TIMEOUT_S,
