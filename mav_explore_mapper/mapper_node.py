@@ -1,9 +1,9 @@
 """mapper_node: the mapper core on ROS, lockstep by step id (see the mapper contract in DESIGN.md).
 
 Simulation mode answers every `action` with one `step_result` (and the same facts on the standard topics for
-other stacks). Live mode integrates another stack's `scan` at the `odom` pose of the scan's stamp instead (a scan waits for the
-odometry to reach its stamp), turns actions into `goal` poses for the robot's own controller, and answers with a
-step_result after each integrated scan.
+other stacks). Live mode integrates another stack's `scan` at the `odom` pose of the scan's stamp instead (a
+scan waits for the odometry to reach its stamp), turns actions into `goal` poses for the robot's own controller,
+and answers with a step_result after each integrated scan.
 
 Parameters: the mapper's settings, `world` and `seed` apply from the next reset on, `map_period` and
 `live_max_jump` at once; `mode` and the live map's extent are read-only (ROS refuses a change, naming them).
@@ -225,8 +225,7 @@ class MapperNode(Node):
         pose = self._odometry.pose_at(stamp_ns(msg.header.stamp))
         if pose is None:
             self.get_logger().warning(f"a scan older than the odometry kept ({self._odometry.keep_ns / 1e9:g} s): "
-                                      "not integrated",
-                                      throttle_duration_sec=5.0)
+                                      "not integrated", throttle_duration_sec=5.0)
             return
         try:
             output = self.mapper.integrate_scan(

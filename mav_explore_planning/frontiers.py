@@ -117,7 +117,7 @@ class FrontierMemory:
         self.attempts: np.ndarray | None = None
         self._known: np.ndarray | None = None  # which voxels were known when last looked at
 
-    def _forget_changed(self, known: np.ndarray, resolution: float) -> None:
+    def _forget_near_discoveries(self, known: np.ndarray, resolution: float) -> None:
         now_known = known != UNKNOWN
         if self.attempts is None or self.attempts.shape != known.shape:
             self.attempts = np.zeros(known.shape, dtype=np.uint8)
@@ -128,12 +128,12 @@ class FrontierMemory:
         self._known = now_known
 
     def blacklisted(self, known: np.ndarray, resolution: float) -> np.ndarray:
-        self._forget_changed(known, resolution)
+        self._forget_near_discoveries(known, resolution)
         return self.attempts >= ATTEMPTS_ALLOWED
 
     def arrived(self, known: np.ndarray, resolution: float, origin, position) -> None:
         """The robot reached a frontier goal at `position`: the frontiers within reach still there count."""
-        self._forget_changed(known, resolution)
+        self._forget_near_discoveries(known, resolution)
         frontier = frontier_mask(known)
         rows, cols = np.nonzero(frontier)
         if rows.size == 0:
