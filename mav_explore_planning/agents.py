@@ -23,11 +23,11 @@ from mav_explore_planning.planners import FrontierPlanner
 
 AGENTS = ("random", "frontier", "dqn")
 DQN_MOVE_M = 0.5
-# The DQN's shield in missions: the mapper's collision distance (its default robot radius 0.3 m + margin 0.05 m),
-# 5 cm more than in training (EnvConfig.shield_clearance, the planners' radius). Known walls are about a voxel thicker than
-# true ones, so a known clearance of 0.3-0.35 m is often a true one under the mapper's: at 0.3 m, with the
-# best-position planner on the suite, the policy's own moves collided 2.3 times per 100 steps, the planner's 0.4
-# (README, fourth session of 2026-12-20).
+# The DQN's shield in missions: the mapper's collision distance (its default robot radius 0.3 m + margin
+# 0.05 m), 5 cm more than in training (EnvConfig.shield_clearance, the planners' radius). Known walls are about a
+# voxel thicker than true ones, so a known clearance of 0.3-0.35 m is often a true one under the mapper's: at
+# 0.3 m, with the best-position planner on the suite, the policy's own moves collided 2.3 times per 100 steps, the
+# planner's 0.4 (README, fourth session of 2026-12-20).
 SHIELD_CLEARANCE_M = MapperConfig().robot_radius + MapperConfig().collision_margin
 
 
