@@ -18,7 +18,7 @@ from pathlib import Path
 
 # What a run writes into its folder (training.Trainer; learning-curve's picture by default): --overwrite removes
 # these, and only in a folder that holds one of the RUN_MARKERS (pictures alone do not make a folder a run's).
-RUN_OUTPUTS = ("checkpoint.pt", "model.pt", "model.zip", "evaluations.json", "eval_coverage.png",
+RUN_OUTPUTS = ("checkpoint.pt", "model.pt", "best_model.pt", "model.zip", "evaluations.json", "eval_coverage.png",
                "learning_curve.png", "tensorboard")
 RUN_MARKERS = ("checkpoint.pt", "model.pt", "model.zip", "evaluations.json", "tensorboard")
 
@@ -75,6 +75,9 @@ def add_parser(commands) -> None:
     parser.add_argument("--eval-worlds", type=whole_number(0), default=20,
                         help="unseen worlds per world kind in each evaluation (0: no evaluation at all)")
     parser.add_argument("--eval-spawns", type=whole_number(1), default=2, help="spawns per evaluation world")
+    parser.add_argument("--validation-worlds", type=whole_number(0), default=0,
+                        help="validation worlds per kind, flown at every evaluation beside the test's: the policy "
+                             "best on them is kept as <out>/best_model.pt (0: none)")
     parser.add_argument("--rules", choices=("default", "thesis"),
                         help="the environment's reward and endings (default: the preset's name)")
     parser.add_argument("--env", action="append", default=[], metavar="FIELD=VALUE", type=env_change,
@@ -194,7 +197,8 @@ def run(args) -> int:
                                              total_steps=args.steps)
         run_config = RunConfig(steps=args.steps, envs=args.envs, world=args.world, rules=args.rules or args.preset,
                                eval_every=args.eval_every, eval_worlds=args.eval_worlds,
-                               eval_spawns=args.eval_spawns, checkpoint_every=args.checkpoint_every,
+                               eval_spawns=args.eval_spawns, validation_worlds=args.validation_worlds,
+                               checkpoint_every=args.checkpoint_every,
                                seed=args.seed, device=args.device, vector=args.vector,
                                save_replay=args.save_replay, demo_steps=args.demo_steps,
                                demo_pretrain_updates=args.demo_pretrain_updates, env_changes=dict(args.env))

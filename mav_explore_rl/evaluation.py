@@ -20,6 +20,7 @@ import numpy as np
 from mav_explore_rl.env import MIXTURES, EnvConfig, MavExploreEnv
 
 EVAL_SEED_BASE = 2**40
+VALIDATION_SEED_BASE = 2**42  # worlds that choose a run's best policy (training.Trainer), never the test's
 EVAL_KINDS = MIXTURES["mixed"]
 BOOTSTRAP_RESAMPLES = 10_000
 
@@ -34,9 +35,10 @@ class Episode:
         return self.world.split(":")[0]
 
 
-def eval_episodes(kinds=EVAL_KINDS, worlds: int = 20, spawns: int = 2) -> tuple[Episode, ...]:
-    """`worlds` unseen worlds of each kind, each from `spawns` spawns."""
-    return tuple(Episode(f"{kind}:seed={EVAL_SEED_BASE + w}", EVAL_SEED_BASE + s)
+def eval_episodes(kinds=EVAL_KINDS, worlds: int = 20, spawns: int = 2,
+                  base: int = EVAL_SEED_BASE) -> tuple[Episode, ...]:
+    """`worlds` unseen worlds of each kind, each from `spawns` spawns (world and spawn seeds from `base` on)."""
+    return tuple(Episode(f"{kind}:seed={base + w}", base + s)
                  for kind in kinds for w in range(worlds) for s in range(spawns))
 
 

@@ -7,6 +7,12 @@ Training worlds are generated with seeds below 2**31 (the environment draws them
 from EVAL_SEED_BASE on, so they are never trained on. Evaluation runs the same episode rules and step budget as
 training (the regime the policy is trained for).
 
+Choosing the best policy of a run (`validation_worlds`): a run's greedy coverage can fall late in training (rooms
+worlds fell between 50 k and 75 k steps in several runs), but picking the best evaluation on the test episodes
+would overstate it. So every evaluation also flies validation worlds of their own (seeds from
+evaluation.VALIDATION_SEED_BASE on), and the policy with the best validation mean so far is kept as
+best_model.pt; the test episodes only report what that choice is worth.
+
 Demonstrations (`demo_steps`, DQfD): before its own first step the learner watches the frontier teacher
 (mav_explore_rl.teacher) fly `demo_steps` steps in environments of the training kinds; those transitions enter
 the prioritized replay flagged as demonstrations (their large-margin loss, learner.py), the learner pre-trains
@@ -73,6 +79,7 @@ class RunConfig:
     eval_every: int = 25_000
     eval_worlds: int = 20  # unseen worlds per kind in every evaluation (0: no evaluation)
     eval_spawns: int = 2
+    validation_worlds: int = 0  # worlds per kind that choose best_model.pt at every evaluation (0: no choice)
     checkpoint_every: int = 25_000
     seed: int = 0
     device: str = "cpu"
@@ -87,10 +94,12 @@ class RunConfig:
         for name in ("steps", "envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("eval_every", "eval_worlds", "eval_spawns", "checkpoint_every", "demo_steps",
-                     "demo_pretrain_updates"):
+        for name in ("eval_every", "eval_worlds", "eval_spawns", "validation_worlds", "checkpoint_every",
+                     "demo_steps", "demo_pretrain_updates"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+        if self.validation_worlds and not self.eval_worlds:
+            raise ValueError("--validation-worlds chooses among evaluations: it needs --eval-worlds above 0")
         env_rules(self.rules, self.env_changes)  # refuses an unknown preset, field or value before anything runs
 
     @property
@@ -202,20 +211,37 @@ class Trainer:
         if self.run_config.save_replay:
             state["replay"] = self.replay.state_dict()
         write_atomically(self.out / "checkpoint.pt", lambda p: torch.save(state, p))
-        write_atomically(self.out / "model.pt", lambda p: torch.save(
-            policy_checkpoint(self.learner, rules.no_reverse, rules.trail_steps, rules.no_revisit_steps), p))
+        write_atomically(self.out / "model.pt", lambda p: torch.save(self.policy(), p))
         write_atomically(self.out / "evaluations.json",
                          lambda p: p.write_text(json.dumps(self.evaluations, indent=1)))
 
+    def policy(self) -> dict:
+        rules = self.run_config.env_config
+        return policy_checkpoint(self.learner, rules.no_reverse, rules.trail_steps, rules.no_revisit_steps)
+
+    def best(self) -> dict | None:
+        """The evaluation with the best validation mean (the first of equals), or None without validation."""
+        scored = [e for e in self.evaluations if "validation" in e]
+        return max(scored, key=lambda e: e["validation"]["mean"]) if scored else None
+
     def evaluate(self) -> dict:
         """The greedy policy on the run's evaluation episodes (evaluation.eval_episodes), into evaluations.json
-        and eval_coverage.png."""
+        and eval_coverage.png; with validation worlds, their score too, and best_model.pt when it is the best."""
         run = self.run_config
-        episodes = evaluation.eval_episodes(evaluation.kinds_of(run.world), run.eval_worlds, run.eval_spawns)
+        kinds = evaluation.kinds_of(run.world)
+        episodes = evaluation.eval_episodes(kinds, run.eval_worlds, run.eval_spawns)
         results = evaluation.run_episodes(evaluation.greedy_factory(self.learner), episodes, run.env_config)
         summary = evaluation.summarise(results)
         entry = {"step": self.learner.steps, "mean_final_coverage": summary["all"]["mean"], "summary": summary,
                  "final_coverage": [round(r["final_coverage"], 4) for r in results]}
+        if run.validation_worlds:
+            validation = evaluation.eval_episodes(kinds, run.validation_worlds, run.eval_spawns,
+                                                  base=evaluation.VALIDATION_SEED_BASE)
+            entry["validation"] = evaluation.summarise(evaluation.run_episodes(
+                evaluation.greedy_factory(self.learner), validation, run.env_config))["all"]
+            best = self.best()
+            if best is None or entry["validation"]["mean"] > best["validation"]["mean"]:
+                write_atomically(self.out / "best_model.pt", lambda p: torch.save(self.policy(), p))
         self.evaluations.append(entry)
         for kind, block in summary.items():
             self.writer().add_scalar(f"eval/final_coverage_{kind}", block["mean"], self.learner.steps)
@@ -335,6 +361,10 @@ class Trainer:
         summary = {"steps": learner.steps, "updates": learner.updates, "episodes": self.episodes,
                    "wall_s": round(elapsed, 1), "env_steps_per_s": round((learner.steps - start_steps) / elapsed, 1),
                    "interrupted": interrupted, "out": str(self.out)}
+        best = self.best()
+        if best is not None:
+            summary["best"] = {"step": best["step"], "validation_mean": best["validation"]["mean"],
+                               "test_mean": best["mean_final_coverage"], "model": str(self.out / "best_model.pt")}
         if self._writer is not None:
             self._writer.close()
         return summary

@@ -147,6 +147,45 @@ def test_demonstrations_enter_the_replay_with_their_flag_and_their_margin_loss(t
     assert losses.tolist() == pytest.approx([1.8, 0.0])
 
 
+def test_validation_worlds_choose_the_best_model_and_the_test_episodes_only_report_it(tmp_path, monkeypatch):
+    """Scores scripted per evaluation: validation 0.2, 0.5, 0.3 and test 0.9, 0.1, 0.4 choose the second policy
+    (not the test's best, not the last), whose weights best_model.pt holds; validation worlds are never test ones."""
+    from mav_explore_rl import evaluation
+    scores = {"validation": iter([0.2, 0.5, 0.3]), "test": iter([0.9, 0.1, 0.4])}
+    flown = {"validation": set(), "test": set()}
+
+    def scripted(factory, episodes, env_config=None, progress=None):
+        split = "validation" if episodes[0].spawn >= evaluation.VALIDATION_SEED_BASE else "test"
+        flown[split] |= {e.world for e in episodes}
+        score = next(scores[split])
+        return [{"world": e.world, "spawn": e.spawn, "kind": e.kind, "coverage": [0.0, score],
+                 "final_coverage": score, "steps": 1, "collisions": 0, "ended": "truncated"} for e in episodes]
+    monkeypatch.setattr(evaluation, "run_episodes", scripted)
+    config = DEFAULT.replace(buffer_size=2_000, learning_starts=50, batch_size=8, train_freq=2)
+    run = RunConfig(steps=300, envs=1, world="mixed", eval_every=100, eval_worlds=2, eval_spawns=1,
+                    validation_worlds=3, progress=False, checkpoint_every=0)
+    trainer = Trainer(config, run, tmp_path / "run")
+    weights_at = {}
+    evaluate = trainer.evaluate
+
+    def keeping_weights():
+        weights_at[trainer.learner.steps] = {k: v.clone() for k, v in trainer.learner.online.state_dict().items()}
+        return evaluate()
+    trainer.evaluate = keeping_weights
+    summary = trainer.run()
+    assert summary["best"]["step"] == 200
+    assert (summary["best"]["validation_mean"], summary["best"]["test_mean"]) == (0.5, 0.1)
+    best = torch.load(tmp_path / "run" / "best_model.pt", weights_only=False)
+    assert best["steps"] == 200
+    for name, value in best["online"].items():
+        assert torch.equal(value, weights_at[200][name]), name
+    assert not all(torch.equal(weights_at[200][k], weights_at[300][k]) for k in weights_at[200])
+    assert len(flown["validation"]) == 6 and len(flown["test"]) == 4  # 3 and 2 worlds of each of the two kinds
+    assert not flown["validation"] & flown["test"]
+    saved = json.loads((tmp_path / "run" / "evaluations.json").read_text())
+    assert [e["validation"]["mean"] for e in saved] == [0.2, 0.5, 0.3]
+
+
 def test_the_replay_rebuilds_the_two_view_input_the_network_makes():
     rng = np.random.default_rng(1)
     replay = ReplayBuffer(50, frames=4, n_step=1)

@@ -133,7 +133,9 @@ def test_env_node_ends_at_a_reset_the_mapper_refuses(start_node, tmp_path):
     (["--env", "shield=maybe"], ["argument --env: shield takes true or false, got 'maybe'"]),
     (["--env", "sheild=false"], ["'sheild=false' is not FIELD=VALUE", "shield, shield_clearance"]),
     (["--env", "world_change_steps=-1"], ["EnvConfig.world_change_steps must be a whole number >= 0, got -1"]),
-], ids=["unknown-world", "world-option", "envs", "memory", "env-value", "env-field", "env-range"])
+    (["--validation-worlds", "5", "--eval-worlds", "0"], ["--validation-worlds chooses among evaluations",
+                                                          "needs --eval-worlds above 0"]),
+], ids=["unknown-world", "world-option", "envs", "memory", "env-value", "env-field", "env-range", "validation"])
 def test_train_refuses_a_mistake_at_once_and_leaves_no_run_folder(tmp_path, options, words):
     """Called by its full path without the venv activated, too (it used to need AMENT_PREFIX_PATH)."""
     result = user_run("mav-explore", "train", "--out", "run", *options, cwd=tmp_path)
