@@ -2,9 +2,14 @@
 
 - `frontier` (Yamauchi, 1997): the nearest reachable frontier, counted in moves; frontiers still there after two
   arrivals are blacklisted until the map around them changes (frontiers.FrontierMemory).
-- `best-position` (the thesis): back to the past position where the most voxels were discovered, among those
-  with a frontier still near them, then local exploration resumes; with no such position left, the nearest
-  frontier.
+- `best-position` (the thesis): back to a promising past position (one where voxels were discovered, with a
+  frontier still near it), then local exploration resumes; with no such position left, the nearest frontier.
+  The thesis takes the one where the most voxels were discovered; here a position's discoveries count less the
+  farther the robot must fly to it (halved at GAIN_HALVED_M of moves): most discoveries first flew the robot
+  back and forth across whole maps (aws_bookstore: plans of 15-20 m from end to end, 90 % at 1,297 steps
+  against the frontier baseline's 289). When the local agent discovered nothing after the last best position it
+  was flown to, the next plan goes to the nearest frontier instead (a policy on its 0.5 m moves cannot pass a
+  door that the planners' 0.1 m lattice lines up with).
 
 A plan is a list of lattice moves (lattice.Move). A planned move that collides is kept out of the lattice
 (`collided`) until the known map around it changes, and the plan is remade. `plan` returns the plan, or None and why none exists:
@@ -24,6 +29,8 @@ from mav_explore_planning.lattice import BLOCKED_SIDE_M, COARSE_SPACING_M, HALF_
 NO_REACHABLE_FRONTIER = "no_reachable_frontier"
 ONLY_BLACKLISTED_FRONTIERS = "only_blacklisted_frontiers"
 FRONTIER_NEAR_M = 2.0  # a past position is still promising while a frontier lies this close to it
+PINCHED_CLEARANCE_M = 0.1  # the clearance a search gives up when no move leaves the robot's node (see below)
+GAIN_HALVED_M = 10.0  # a promising position's discoveries count half when it is this far (in moves) away
 
 
 @dataclass
@@ -55,15 +62,18 @@ class FrontierPlanner:
         self.released: set[tuple[float, float, int]] = set()  # blocked moves let back in once (see below)
         self.narrowed = False  # whether the moves beside the blocked ones were let back in (see below)
 
-    def _lattices(self, known: KnownMap, position, whole: bool = True, blocked_side_m: float = BLOCKED_SIDE_M):
+    def _lattices(self, known: KnownMap, position, whole: bool = True, blocked_side_m: float = BLOCKED_SIDE_M,
+                  needed: float | None = None):
         """The lattices a search tries in turn (see lattice.HALF_WINDOW_M): the window around the robot, the
         coarse lattice over the whole map, the whole lattice (unless `whole` is False); the last is complete
-        when `whole`. `blocked_side_m`: how far beside a collided move the moves are kept out too."""
+        when `whole`. `blocked_side_m`: how far beside a collided move the moves are kept out too; `needed`: the
+        clearance, when not the planner's."""
         self._forget_blocked_moves(known)
         blocked = [(x, y, action) for x, y, action, _ in self.blocked_moves]
 
         def lattice(**options) -> MoveLattice:
-            return MoveLattice(known.grid, known.origin, known.resolution, position, self.needed_clearance,
+            return MoveLattice(known.grid, known.origin, known.resolution, position,
+                               self.needed_clearance if needed is None else needed,
                                blocked_moves=blocked, blocked_side_m=blocked_side_m,
                                **{"spacing": self.spacing, **options})
         window = lattice(half_window_m=HALF_WINDOW_M)
@@ -75,11 +85,11 @@ class FrontierPlanner:
         if whole:
             yield lattice()
 
-    def _search(self, known: KnownMap, position, goals_of,
-                blocked_side_m: float = BLOCKED_SIDE_M) -> tuple[MoveLattice, tuple[int, int] | None]:
+    def _search(self, known: KnownMap, position, goals_of, blocked_side_m: float = BLOCKED_SIDE_M,
+                needed: float | None = None) -> tuple[MoveLattice, tuple[int, int] | None]:
         """(the lattice, the goal node fewest moves away or None): `goals_of(lattice)` gives a lattice's goal
         nodes."""
-        for lattice in self._lattices(known, position, blocked_side_m=blocked_side_m):
+        for lattice in self._lattices(known, position, blocked_side_m=blocked_side_m, needed=needed):
             node = lattice.search(goals_of(lattice))
             if node is not None or lattice.complete:
                 return lattice, node
@@ -137,6 +147,11 @@ class FrontierPlanner:
             # mission (945 plans in 1,500 steps) instead of ending it.
             self.narrowed = True
             lattice, node = self._search(known, position, goals, blocked_side_m=0.0)
+        if node is None and not (lattice.steps > 0).any():
+            # Pinched: the robot's node has the clearance but every move out of it loses some, between obstacles
+            # that the known map shows thicker than they are (primitives 2^41 from spawn 0, random +
+            # best-position: "complete" at 0.20 coverage). The true world let the robot in: once more with less.
+            lattice, node = self._search(known, position, goals, needed=self.needed_clearance - PINCHED_CLEARANCE_M)
         if node is None:
             near_any = near_mask(frontier, known.resolution)
             _, blacklisted = self._search(known, position, lambda lattice: nodes_near(
@@ -162,13 +177,22 @@ class FrontierPlanner:
 class BestPositionPlanner(FrontierPlanner):
     name = "best-position"
 
-    def __init__(self, needed_clearance: float):
+    def __init__(self, needed_clearance: float, gain_halved_m: float = GAIN_HALVED_M):
+        """`gain_halved_m`: math.inf takes the most discoveries whatever the distance (the thesis' rule)."""
         super().__init__(needed_clearance)
+        self.gain_halved_m = gain_halved_m
         self.used: set[tuple[float, float]] = set()
+        self.arrival: int | None = None  # the history's length when the last best-position plan is flown
 
     def plan(self, known: KnownMap, position, history=None) -> tuple[Plan | None, str]:
         """`history`: (x, y, new voxels) of every step so far."""
-        if history:
+        arrival = self.arrival
+        if history is not None:  # the mission's checks (no history) leave the verdict to its next plan
+            self.arrival = None
+        # After a collision on the way the plan is remade before the local agent had its turn: no verdict then.
+        fruitless = history and arrival is not None and len(history) > arrival and \
+            not any(voxels for _, _, voxels in history[arrival:])
+        if history and not fruitless:
             near_frontier = near_mask(frontier_mask(known.grid), known.resolution, FRONTIER_NEAR_M)
             records = np.asarray(history, dtype=np.float64)
             cols = np.floor((records[:, 0] - known.origin[0]) / known.resolution).astype(int)
@@ -177,27 +201,32 @@ class BestPositionPlanner(FrontierPlanner):
             promising = np.zeros(len(records), dtype=bool)
             promising[inside] = near_frontier[rows[inside], cols[inside]]
             promising &= records[:, 2] > 0
-            order = np.argsort(-records[:, 2], kind="stable")
-            # A past position is searched on the window and the coarse lattice (the window alone where it holds the
-            # whole lattice); a search that fails has covered what that lattice reaches, and the positions it did
-            # not reach are passed over: one only the whole lattice reaches would cost a search of the whole map.
+            promising &= [(round(x, 2), round(y, 2)) not in self.used for x, y in records[:, :2]]
+            # The distances to every promising position from one search of each lattice without a goal (every
+            # node it reaches): the window, then the coarse lattice for those beyond it (the window alone where
+            # it holds the whole lattice); one only the whole lattice reaches would cost a search of the whole map.
+            score = np.full(len(records), -np.inf)
+            lattice_of = np.full(len(records), -1)
             lattices = list(self._lattices(known, position, whole=False))
-            reached: list[np.ndarray | None] = [None] * len(lattices)
-            for k in order[promising[order]]:  # most discoveries first
-                key = (round(records[k, 0], 2), round(records[k, 1], 2))
-                if key in self.used:
-                    continue
-                for index, lattice in enumerate(lattices):
+            for index, lattice in enumerate(lattices):
+                pending = np.flatnonzero(promising & (lattice_of < 0))
+                if pending.size == 0:
+                    break
+                lattice.search(np.zeros(lattice.shape, dtype=bool))
+                for k in pending:
                     i, j = lattice.node_at(records[k, :2])
-                    if not (0 <= i < lattice.shape[0] and 0 <= j < lattice.shape[1]) or (i, j) == lattice.start or \
-                            (reached[index] is not None and not reached[index][i, j]):
-                        continue
-                    node = lattice.search_point(records[k, :2])  # the comfortable way when there is one
-                    if node is None:
-                        reached[index] = lattice.steps >= 0
-                        continue
-                    self.used.add(key)
-                    return Plan(lattice.moves_to(node), lattice.position(node), self.name), ""
+                    if (i, j) != lattice.start and lattice.reachable((i, j)):
+                        metres = lattice.steps[i, j] * lattice.spacing
+                        score[k] = records[k, 2] / (1.0 + metres / self.gain_halved_m)
+                        lattice_of[k] = index
+            if np.isfinite(score).any():
+                k = int(np.argmax(score))  # the first of equals: the earliest
+                lattice = lattices[lattice_of[k]]
+                node = lattice.search_point(records[k, :2])  # the comfortable way when there is one
+                self.used.add((round(records[k, 0], 2), round(records[k, 1], 2)))
+                moves = lattice.moves_to(node)
+                self.arrival = len(history) + len(moves)
+                return Plan(moves, lattice.position(node), self.name), ""
         return self._nearest_frontier(known, position)
 
 

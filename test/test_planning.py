@@ -237,6 +237,51 @@ def test_the_best_position_is_reached_without_collisions():
     assert np.hypot(output.pose[0] - plan.goal[0], output.pose[1] - plan.goal[1]) <= 1e-6
 
 
+# The known map around a robot that a random + best-position mission left pinched (primitives 2^41, spawn 0, at
+# step 1,700): its node keeps 0.32 m from the known walls, every move out of it comes closer than 0.3 m.
+PINCH = np.array([[1, 1, 1, 1, 1, 1, 2, 2, 0, 0, 0, 0, 0], [1, 1, 1, 1, 1, 1, 2, 2, 0, 0, 0, 0, 0],
+                  [1, 1, 1, 1, 1, 1, 2, 2, 0, 0, 0, 0, 0], [1, 1, 1, 1, 1, 1, 2, 2, 2, 0, 0, 0, 0],
+                  [1, 1, 1, 1, 1, 1, 1, 2, 2, 0, 0, 0, 0], [1, 1, 1, 1, 1, 1, 1, 2, 2, 2, 0, 0, 0],
+                  [1, 1, 1, 1, 1, 1, 1, 1, 2, 2, 0, 0, 0], [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 2, 2, 0],
+                  [1, 1, 1, 2, 2, 1, 1, 1, 1, 1, 1, 1, 1], [2, 2, 2, 2, 2, 1, 1, 1, 1, 1, 1, 1, 1],
+                  [2, 2, 0, 0, 2, 2, 2, 2, 1, 1, 1, 1, 1], [0, 0, 0, 0, 0, 0, 0, 2, 1, 1, 1, 2, 2],
+                  [0, 0, 0, 0, 0, 0, 0, 0, 2, 1, 2, 2, 2]], dtype=np.uint8)
+
+
+def test_a_robot_pinched_between_known_walls_still_finds_the_frontiers():
+    """It used to end the mission as complete at 0.20 coverage: no move left the robot's node with the clearance."""
+    grid = np.full((40, 40), FREE, dtype=np.uint8)
+    grid[[0, -1], :], grid[:, [0, -1]] = OCCUPIED, OCCUPIED
+    grid[1:6, 30:39] = UNKNOWN  # a frontier across the room
+    grid[14:27, 14:27] = PINCH
+    position = np.array([4.0, 4.2])  # the corner of voxels it was at
+    lattice = MoveLattice(grid, (0.0, 0.0), RES, position, RADIUS, half_window_m=10.0)
+    lattice.search(np.zeros(lattice.shape, dtype=bool))
+    assert (lattice.steps >= 0).sum() == 1, "the robot must be pinched for the test to mean anything"
+    plan, reason = FrontierPlanner(RADIUS).plan(KnownMap(grid, (0.0, 0.0), RES), position)
+    assert plan is not None and plan.moves, reason
+
+
+def test_the_best_position_trades_discoveries_against_the_way_there():
+    """A hall of 34 m x 10 m, known but for two unknown bays on its far wall: the robot at x = 2 m, a past
+    position 2 m away that discovered 60 voxels and one 26 m away that discovered 100. The near one is worth 60 /
+    1.2 against 100 / 3.6 and is chosen; with the thesis' rule (most discoveries, whatever the way) the far one."""
+    grid = np.full((50, 170), FREE, dtype=np.uint8)
+    grid[[0, -1], :], grid[:, [0, -1]] = OCCUPIED, OCCUPIED
+    for x0 in (3.0, 27.0):  # bays of 2 m x 2 m at the top wall, frontiers 1.5 m from the positions below
+        grid[40:49, int(x0 / RES):int((x0 + 2.0) / RES)] = UNKNOWN
+    known = KnownMap(grid, (0.0, 0.0), RES)
+    history = [(2.0, 5.0, 0), (4.0, 6.5, 60), (28.0, 6.5, 100), (2.0, 5.0, 0)]
+    near = BestPositionPlanner(RADIUS).plan(known, np.array([2.0, 5.0]), history)[0]
+    assert near.kind == "best-position" and np.allclose(near.goal, (4.0, 6.5))
+    far = BestPositionPlanner(RADIUS, gain_halved_m=np.inf).plan(known, np.array([2.0, 5.0]), history)[0]
+    assert np.hypot(*(far.goal - (28.0, 6.5))) <= 0.5  # a node of the coarse lattice (1 m) beyond the window
+    planner = BestPositionPlanner(RADIUS)
+    planner.plan(known, np.array([2.0, 5.0]), history)
+    again = planner.plan(known, np.array([2.0, 5.0]), history)[0]  # a position is flown to once
+    assert np.hypot(*(again.goal - (28.0, 6.5))) <= 0.5
+
+
 def test_the_frontier_baseline_explores_a_rooms_world_to_95_percent():
     agent = FrontierAgent(FrontierPlanner(RADIUS))
     mission, result, _ = run_mission(make_world("rooms:seed=7"), agent, config=MissionConfig(max_steps=3000),
