@@ -186,7 +186,9 @@ class DQNLearner:
         with probability epsilon after (epsilon-greedy)."""
         mask = allowed_actions(last_actions, collisions, allowed, self.config.mask_refused)
         epsilon = 0.0 if greedy else (1.0 if self.steps < self.config.learning_starts else self.epsilon())
-        explore = self.rng.random(len(mask)) < epsilon
+        # Drawn only when it can matter: greedy evaluations inside a run then leave its training stream (the
+        # replay's sampling shares self.rng) as it was, so a run does not depend on how often it is evaluated.
+        explore = self.rng.random(len(mask)) < epsilon if epsilon > 0 else np.zeros(len(mask), dtype=bool)
         if explore.all():
             actions = np.zeros(len(mask), dtype=np.int64)
         else:

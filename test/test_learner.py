@@ -135,6 +135,20 @@ def test_a_refused_move_is_never_repeated_greedy_or_random():
     assert unmasked.act(images[:1], [int(q.argmax())], [True], greedy=True)[0] == q.argmax()  # the ablation
 
 
+def test_greedy_decisions_leave_the_training_stream_as_it_was():
+    """Evaluations fly greedy episodes inside a run; the replay samples with the learner's generator, so a greedy
+    decision that drew from it made a run's training depend on how often it was evaluated."""
+    learner = DQNLearner(CONFIG, channels=2 * FRAMES, size=SIZE, seed=5)
+    images = np.zeros((2, 2 * FRAMES, SIZE, SIZE), dtype=np.uint8)
+    before = learner.rng.bit_generator.state
+    for steps in (0, CONFIG.learning_starts):
+        learner.steps = steps
+        learner.act(images, [-1, -1], [False, False], greedy=True)
+    assert learner.rng.bit_generator.state == before
+    learner.act(images, [-1, -1], [False, False])  # epsilon > 0 here: training draws
+    assert learner.rng.bit_generator.state != before
+
+
 def test_greedy_q_values_are_the_mean_weight_networks_after_updates_and_loads_at_every_batch_size():
     """The greedy path runs a trace of the network (learner._traced_network): it must answer what the network in
     evaluation mode answers, follow its weights as they are trained and loaded, and leave it training."""
