@@ -44,6 +44,39 @@ def add_parser(commands) -> None:
     parser.add_argument("--json", type=Path, required=True, help="where the results go")
     parser.add_argument("--plots", type=Path, metavar="DIR", help="coverage curves and trajectories (PNG)")
     parser.set_defaults(run=run)
+    against = commands.add_parser(
+        "per-world", help="an agent's missions world by world against random's and a baseline's",
+        description="Three JSONs of mav-explore evaluate on the same episodes: the worlds the agent takes to 90 %% "
+                    "from every spawn, the worlds it beats random on (ties apart), its median steps to 90 %% "
+                    "against the baseline's on the episodes both reach, and where it is no later (JSON).")
+    against.add_argument("agent", type=Path, help="the agent's evaluation JSON")
+    against.add_argument("--random", type=Path, required=True, help="random's, on the same episodes")
+    against.add_argument("--baseline", type=Path, required=True, help="the baseline's (the frontier agent)")
+    against.add_argument("--json", type=Path, help="also write the comparison here")
+    against.set_defaults(run=per_world)
+
+
+def per_world(args) -> int:
+    from mav_explore_planning import evaluation
+    runs = []
+    for path in (args.agent, args.random, args.baseline):
+        try:
+            runs.append(json.loads(path.read_text())["episodes"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            print(f"mav-explore per-world: '{path}' is not an evaluation of mav-explore evaluate "
+                  f"({type(exc).__name__}: {exc})")
+            return 2
+    try:
+        result = evaluation.per_world(*runs)
+    except (ValueError, KeyError, TypeError) as exc:
+        print(f"mav-explore per-world: {exc}")
+        return 2
+    text = json.dumps(result, indent=1)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(text + "\n")
+    print(text)
+    return 0
 
 
 def label(agent: str, planner: str, model: str | None = None) -> str:

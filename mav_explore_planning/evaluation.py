@@ -3,6 +3,7 @@ mapper, summarised as `mav-explore evaluate` writes them (see mav_explore_cli/ev
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import cv2
@@ -155,3 +156,60 @@ def summary(episodes: list[dict]) -> dict:
                                    for rule in COLLISION_RULES},
             "premature_ends": sum(e["premature_end"] for e in episodes),
             "decision_ms_p50": round(float(np.median(decisions)), 3) if decisions else None}
+
+
+TIE_COVERAGE = 0.005  # two worlds' mean final coverages this close are a tie (the small maps every agent completes)
+
+
+def _by_world(episodes: list[dict]) -> dict[str, dict[int, dict]]:
+    worlds: dict[str, dict[int, dict]] = {}
+    for e in episodes:
+        worlds.setdefault(e["world"], {})[e["seed"]] = e
+    return worlds
+
+
+def per_world(agent: list[dict], random: list[dict], baseline: list[dict]) -> dict:
+    """An agent's missions world by world against random's and a baseline's on the same episodes (the episodes
+    of three `mav-explore evaluate` JSONs): the worlds it takes to 90 % from every spawn, the worlds it beats
+    random on (mean final coverage more than TIE_COVERAGE higher; a tie counted apart, and won when it reaches
+    90 % from every spawn in fewer steps in all), its median steps to 90 % against the baseline's on the episodes
+    both reach, and where it is no later than the baseline (episodes, and worlds from every spawn). ValueError
+    when the three did not fly the same episodes."""
+    runs = [_by_world(agent), _by_world(random), _by_world(baseline)]
+    episodes = [{(w, s) for w, seeds in run.items() for s in seeds} for run in runs]
+    if not episodes[0] == episodes[1] == episodes[2]:
+        raise ValueError("the three evaluations did not fly the same episodes (worlds and spawn seeds): give "
+                         "them the same --suite or --worlds, --episodes and --seed")
+    mine, theirs, base = runs
+
+    def mean(seeds) -> float:
+        return float(np.mean([e["final_coverage"] for e in seeds.values()]))
+
+    def steps_to_90(seeds) -> float:
+        steps = [e["steps_to_90"] for e in seeds.values()]
+        return math.inf if None in steps else float(sum(steps))
+    rows, both = [], []
+    for world, seeds in mine.items():
+        difference = mean(seeds) - mean(theirs[world])
+        tie = abs(difference) <= TIE_COVERAGE
+        pairs = [(seeds[s]["steps_to_90"], base[world][s]["steps_to_90"]) for s in sorted(seeds)]
+        reached = [(a, b) for a, b in pairs if a is not None and b is not None]
+        both.extend(reached)
+        rows.append({"world": world, "coverage": round(mean(seeds), 4), "random": round(mean(theirs[world]), 4),
+                     "baseline": round(mean(base[world]), 4),
+                     "reaches_90": all(e["steps_to_90"] is not None for e in seeds.values()),
+                     "beats_random": difference > TIE_COVERAGE, "tie": tie,
+                     "tie_won": tie and steps_to_90(seeds) < steps_to_90(theirs[world]),
+                     "steps_to_90": [a for a, _ in pairs], "baseline_steps_to_90": [b for _, b in pairs],
+                     "no_later_than_baseline": len(reached) == len(pairs) and all(a <= b for a, b in reached)})
+    ratio = float(np.median([a for a, _ in both]) / np.median([b for _, b in both])) if both else None
+    return {"worlds": len(rows),
+            "reaching_90": sum(r["reaches_90"] for r in rows),
+            "beating_random": sum(r["beats_random"] for r in rows),
+            "ties_with_random": sum(r["tie"] for r in rows),
+            "ties_won_by_steps_to_90": sum(r["tie_won"] for r in rows),
+            "episodes_both_reach_90": len(both),
+            "median_steps_to_90_ratio": None if ratio is None else round(ratio, 3),
+            "episodes_no_later_than_baseline": sum(a <= b for a, b in both),
+            "worlds_no_later_than_baseline": sum(r["no_later_than_baseline"] for r in rows),
+            "per_world": rows}
