@@ -202,27 +202,38 @@ class BestPositionPlanner(FrontierPlanner):
             promising[inside] = near_frontier[rows[inside], cols[inside]]
             promising &= records[:, 2] > 0
             promising &= [(round(x, 2), round(y, 2)) not in self.used for x, y in records[:, :2]]
-            # The distances to every promising position from one search of each lattice without a goal (every
-            # node it reaches): the window, then the coarse lattice for those beyond it (the window alone where
-            # it holds the whole lattice); one only the whole lattice reaches would cost a search of the whole map.
-            score = np.full(len(records), -np.inf)
-            lattice_of = np.full(len(records), -1)
+            # Every promising position's distance within the window from one search without a goal (every node
+            # it reaches); beyond it, its straight-line distance, and at least the window's reach, as a bound:
+            # a search of the coarse lattice runs only for the best of those, and stops at it (a search of the
+            # whole coarse lattice of a 400 m x 400 m map took 0.3 s). One that only the whole lattice reaches is
+            # passed over: it would cost a search of the whole map.
             lattices = list(self._lattices(known, position, whole=False))
-            for index, lattice in enumerate(lattices):
-                pending = np.flatnonzero(promising & (lattice_of < 0))
-                if pending.size == 0:
+            window = lattices[0]
+            window.search(np.zeros(window.shape, dtype=bool))
+            metres = np.full(len(records), np.inf)
+            in_window = np.zeros(len(records), dtype=bool)
+            for k in np.flatnonzero(promising):
+                node = window.node_at(records[k, :2])
+                if node != window.start and window.reachable(node):
+                    metres[k], in_window[k] = window.steps[node] * window.spacing, True
+                elif not window.complete:
+                    metres[k] = max(float(np.hypot(*(records[k, :2] - np.asarray(position)))), HALF_WINDOW_M)
+            score, known_way = np.full(len(records), -np.inf), np.isfinite(metres)
+            score[known_way] = records[known_way, 2] / (1.0 + metres[known_way] / self.gain_halved_m)
+            reached = None  # the coarse lattice's reachable nodes, once a search of it has failed
+            for k in np.argsort(-score, kind="stable"):  # the best first; the first of equals: the earliest
+                if not np.isfinite(score[k]):
                     break
-                lattice.search(np.zeros(lattice.shape, dtype=bool))
-                for k in pending:
+                lattice = window if in_window[k] else lattices[1]
+                if not in_window[k]:
                     i, j = lattice.node_at(records[k, :2])
-                    if (i, j) != lattice.start and lattice.reachable((i, j)):
-                        metres = lattice.steps[i, j] * lattice.spacing
-                        score[k] = records[k, 2] / (1.0 + metres / self.gain_halved_m)
-                        lattice_of[k] = index
-            if np.isfinite(score).any():
-                k = int(np.argmax(score))  # the first of equals: the earliest
-                lattice = lattices[lattice_of[k]]
+                    if not (0 <= i < lattice.shape[0] and 0 <= j < lattice.shape[1]) or (i, j) == lattice.start or \
+                            (reached is not None and not reached[i, j]):
+                        continue
                 node = lattice.search_point(records[k, :2])  # the comfortable way when there is one
+                if node is None:
+                    reached = lattice.steps >= 0
+                    continue
                 self.used.add((round(records[k, 0], 2), round(records[k, 1], 2)))
                 moves = lattice.moves_to(node)
                 self.arrival = len(history) + len(moves)
