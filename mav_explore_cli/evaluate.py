@@ -46,8 +46,8 @@ def add_parser(commands) -> None:
     parser.set_defaults(run=run)
     against = commands.add_parser(
         "per-world", help="an agent's missions world by world against random's and a baseline's",
-        description="Three JSONs of mav-explore evaluate on the same episodes: the worlds the agent takes to 90 %% "
-                    "from every spawn, the worlds it beats random on (ties apart), its median steps to 90 %% "
+        description="Three JSONs of mav-explore evaluate on the same episodes: the worlds the agent takes to 90 % "
+                    "from every spawn, the worlds it beats random on (ties apart), its median steps to 90 % "
                     "against the baseline's on the episodes both reach, and where it is no later (JSON).")
     against.add_argument("agent", type=Path, help="the agent's evaluation JSON")
     against.add_argument("--random", type=Path, required=True, help="random's, on the same episodes")

@@ -8,8 +8,8 @@ import sys
 # Each subcommand and the module that defines it. Only the module of the command given is imported (some pull
 # in torch, numba or rclpy, seconds on a loaded machine); `mav-explore --help` imports them all.
 COMMAND_MODULES = {"bag": "bag", "bench": "bench", "compare": "compare", "demo": "demo", "evaluate": "evaluate",
-                   "per-world": "evaluate", "launch": "launch", "ros": "ros", "train": "train", "learning-curve": "train",
-                   "train-autoencoder": "train_autoencoder"}
+                   "per-world": "evaluate", "launch": "launch", "ros": "ros", "train": "train",
+                   "learning-curve": "train", "train-autoencoder": "train_autoencoder"}
 
 
 def main(argv: list[str] | None = None) -> int:

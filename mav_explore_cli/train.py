@@ -209,8 +209,8 @@ def run(args) -> int:
                 raise ValueError(f"--world '{args.world}': {exc}") from exc
             check_run_folder(args.out, args.overwrite)
         if args.algo != "dqn":
-            if args.resume is not None or args.demo_steps:
-                raise ValueError(f"--algo {args.algo} takes neither --resume nor --demo-steps")
+            if args.resume is not None or args.demo_steps or args.validation_worlds:
+                raise ValueError(f"--algo {args.algo} takes none of --resume, --demo-steps and --validation-worlds")
             if args.overwrite:
                 clear_run(args.out)
             from mav_explore_rl.peers import train_peer

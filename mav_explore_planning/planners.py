@@ -18,6 +18,7 @@ but every one was looked at twice without being explored: not complete, and said
 """
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,9 +149,10 @@ class FrontierPlanner:
             self.narrowed = True
             lattice, node = self._search(known, position, goals, blocked_side_m=0.0)
         if node is None and not (lattice.steps > 0).any():
-            # Pinched: the robot's node has the clearance but every move out of it loses some, between obstacles
-            # that the known map shows thicker than they are (primitives 2^41 from spawn 0, random +
-            # best-position: "complete" at 0.20 coverage). The true world let the robot in: once more with less.
+            # Pinched: no move leaves the robot's node, which has the clearance while every move out of it loses
+            # some, between obstacles that the known map shows thicker than they are (primitives 2^41 from spawn
+            # 0, random + best-position: "complete" at 0.20 coverage). The true world let the robot in: once more
+            # with less, for the whole plan (a collision on it blocks that move, as for any plan).
             lattice, node = self._search(known, position, goals, needed=self.needed_clearance - PINCHED_CLEARANCE_M)
         if node is None:
             near_any = near_mask(frontier, known.resolution)
@@ -183,6 +185,10 @@ class BestPositionPlanner(FrontierPlanner):
         self.gain_halved_m = gain_halved_m
         self.used: set[tuple[float, float]] = set()
         self.arrival: int | None = None  # the history's length when the last best-position plan is flown
+
+    def collided(self, position, action: int) -> None:
+        super().collided(position, action)
+        self.arrival = None  # the plan was not flown to its end: no verdict on it
 
     def plan(self, known: KnownMap, position, history=None) -> tuple[Plan | None, str]:
         """`history`: (x, y, new voxels) of every step so far."""
@@ -220,10 +226,13 @@ class BestPositionPlanner(FrontierPlanner):
                     metres[k] = max(float(np.hypot(*(records[k, :2] - np.asarray(position)))), HALF_WINDOW_M)
             score, known_way = np.full(len(records), -np.inf), np.isfinite(metres)
             score[known_way] = records[known_way, 2] / (1.0 + metres[known_way] / self.gain_halved_m)
+            # Best first (the first of equals: the earliest); a bound that the coarse search finds too low goes back
+            # in line with its true score, so a position is taken only when no other can beat it.
+            queue = [(-score[k], k, bool(in_window[k])) for k in np.flatnonzero(np.isfinite(score))]
+            heapq.heapify(queue)
             reached = None  # the coarse lattice's reachable nodes, once a search of it has failed
-            for k in np.argsort(-score, kind="stable"):  # the best first; the first of equals: the earliest
-                if not np.isfinite(score[k]):
-                    break
+            while queue:
+                _, k, exact = heapq.heappop(queue)
                 lattice = window if in_window[k] else lattices[1]
                 if not in_window[k]:
                     i, j = lattice.node_at(records[k, :2])
@@ -234,6 +243,11 @@ class BestPositionPlanner(FrontierPlanner):
                 if node is None:
                     reached = lattice.steps >= 0
                     continue
+                if not exact:
+                    true = records[k, 2] / (1.0 + lattice.steps[node] * lattice.spacing / self.gain_halved_m)
+                    if queue and -queue[0][0] > true:
+                        heapq.heappush(queue, (-true, k, True))
+                        continue
                 self.used.add((round(records[k, 0], 2), round(records[k, 1], 2)))
                 moves = lattice.moves_to(node)
                 self.arrival = len(history) + len(moves)

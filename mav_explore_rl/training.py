@@ -22,6 +22,7 @@ demonstrations is compared with one without at equal environment steps.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import os
@@ -187,10 +188,12 @@ class Trainer:
                                    alpha=learner_config.alpha, beta0=learner_config.beta0,
                                    actors=run.envs + 1)  # the last actor stream: the teacher's demonstrations
         self.episodes, self.evaluations = 0, []
+        self.best_policy = None  # the policy of best() (validation worlds), written as best_model.pt at checkpoints
         self.episode_returns, self.episode_coverage, self.losses = [], [], []
         if state is not None:
             self.learner.load_state_dict(state["learner"])
             self.episodes, self.evaluations = state["episodes"], state["evaluations"]
+            self.best_policy = state.get("best_policy")
             if "replay" in state:
                 self.replay.load_state_dict(state["replay"])
         self.out.mkdir(parents=True, exist_ok=True)  # once all is built: a start that fails leaves no folder
@@ -207,11 +210,13 @@ class Trainer:
         rules = self.run_config.env_config
         run = {**dataclasses.asdict(self.run_config), "env_config": dataclasses.asdict(rules)}
         state = {"learner": self.learner.state_dict(), "run": run,
-                 "episodes": self.episodes, "evaluations": self.evaluations}
+                 "episodes": self.episodes, "evaluations": self.evaluations, "best_policy": self.best_policy}
         if self.run_config.save_replay:
             state["replay"] = self.replay.state_dict()
         write_atomically(self.out / "checkpoint.pt", lambda p: torch.save(state, p))
         write_atomically(self.out / "model.pt", lambda p: torch.save(self.policy(), p))
+        if self.best_policy is not None:  # written with the evaluations that chose it, so a resume agrees with it
+            write_atomically(self.out / "best_model.pt", lambda p: torch.save(self.best_policy, p))
         write_atomically(self.out / "evaluations.json",
                          lambda p: p.write_text(json.dumps(self.evaluations, indent=1)))
 
@@ -226,7 +231,7 @@ class Trainer:
 
     def evaluate(self) -> dict:
         """The greedy policy on the run's evaluation episodes (evaluation.eval_episodes), into evaluations.json
-        and eval_coverage.png; with validation worlds, their score too, and best_model.pt when it is the best."""
+        and eval_coverage.png; with validation worlds, their score too, and the policy kept when it is the best."""
         run = self.run_config
         kinds = evaluation.kinds_of(run.world)
         episodes = evaluation.eval_episodes(kinds, run.eval_worlds, run.eval_spawns)
@@ -241,7 +246,7 @@ class Trainer:
                 evaluation.greedy_factory(self.learner), validation, run.env_config))["all"]
             best = self.best()
             if best is None or entry["validation"]["mean"] > best["validation"]["mean"]:
-                write_atomically(self.out / "best_model.pt", lambda p: torch.save(self.policy(), p))
+                self.best_policy = copy.deepcopy(self.policy())
         self.evaluations.append(entry)
         for kind, block in summary.items():
             self.writer().add_scalar(f"eval/final_coverage_{kind}", block["mean"], self.learner.steps)

@@ -184,6 +184,9 @@ def test_validation_worlds_choose_the_best_model_and_the_test_episodes_only_repo
     assert not flown["validation"] & flown["test"]
     saved = json.loads((tmp_path / "run" / "evaluations.json").read_text())
     assert [e["validation"]["mean"] for e in saved] == [0.2, 0.5, 0.3]
+    resumed = Trainer(config, run, tmp_path / "run", resume=tmp_path / "run")  # keeps the choice and its weights
+    assert resumed.best()["step"] == resumed.best_policy["steps"] == 200
+    assert all(torch.equal(v, weights_at[200][k]) for k, v in resumed.best_policy["online"].items())
 
 
 def test_the_replay_rebuilds_the_two_view_input_the_network_makes():

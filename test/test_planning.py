@@ -264,8 +264,9 @@ def test_a_robot_pinched_between_known_walls_still_finds_the_frontiers():
 
 def test_the_best_position_trades_discoveries_against_the_way_there():
     """A hall of 34 m x 10 m, known but for two unknown bays on its far wall: the robot at x = 2 m, a past
-    position 2 m away that discovered 60 voxels and one 26 m away that discovered 100. The near one is worth 60 /
-    1.2 against 100 / 3.6 and is chosen; with the thesis' rule (most discoveries, whatever the way) the far one."""
+    position 2.5 m away that discovered 60 voxels and one 26 m away that discovered 100. The near one is worth
+    about 60 / 1.35 against 100 / 3.6 and is chosen; with the thesis' rule (most discoveries, whatever the way) the
+    far one."""
     grid = np.full((50, 170), FREE, dtype=np.uint8)
     grid[[0, -1], :], grid[:, [0, -1]] = OCCUPIED, OCCUPIED
     for x0 in (3.0, 27.0):  # bays of 2 m x 2 m at the top wall, frontiers 1.5 m from the positions below
@@ -280,6 +281,27 @@ def test_the_best_position_trades_discoveries_against_the_way_there():
     planner.plan(known, np.array([2.0, 5.0]), history)
     again = planner.plan(known, np.array([2.0, 5.0]), history)[0]  # a position is flown to once
     assert np.hypot(*(again.goal - (28.0, 6.5))) <= 0.5
+
+
+def test_after_a_fruitless_best_position_the_next_plan_goes_to_the_nearest_frontier():
+    """The hall again: flown to the near best position, the local agent discovers nothing for 10 steps, so the
+    next plan is the nearest frontier's, not the far best position; a mission's check in between (no history)
+    does not use up that verdict, and one discovery after arriving keeps the best positions."""
+    grid = np.full((50, 170), FREE, dtype=np.uint8)
+    grid[[0, -1], :], grid[:, [0, -1]] = OCCUPIED, OCCUPIED
+    for x0 in (3.0, 27.0):
+        grid[40:49, int(x0 / RES):int((x0 + 2.0) / RES)] = UNKNOWN
+    known, here = KnownMap(grid, (0.0, 0.0), RES), np.array([4.0, 6.5])
+    for discoveries, frontier_plan in ((0, True), (3, False)):
+        planner = BestPositionPlanner(RADIUS)
+        history = [(2.0, 5.0, 0), (4.0, 6.5, 60), (28.0, 6.5, 100), (2.0, 5.0, 0)]
+        first = planner.plan(known, np.array([2.0, 5.0]), history)[0]
+        history += [(*first.goal, 0)] * len(first.moves)  # flown, discovering nothing on the way
+        history += [(*here, 0)] * 9 + [(*here, discoveries)]  # the local agent's turn
+        assert planner.plan(known, here)[0] is not None  # the mission's check
+        plan = planner.plan(known, here, history)[0]
+        assert plan.frontier == frontier_plan
+        assert frontier_plan or np.hypot(*(plan.goal - (28.0, 6.5))) <= 0.5
 
 
 def test_the_frontier_baseline_explores_a_rooms_world_to_95_percent():
