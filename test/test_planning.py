@@ -262,16 +262,21 @@ def test_a_robot_pinched_between_known_walls_still_finds_the_frontiers():
     assert plan is not None and plan.moves, reason
 
 
+def hall_with_two_bays() -> KnownMap:
+    """34 m x 10 m, known but for two bays of 2 m x 2 m at its top wall (x 3-5 m and 27-29 m)."""
+    grid = np.full((50, 170), FREE, dtype=np.uint8)
+    grid[[0, -1], :], grid[:, [0, -1]] = OCCUPIED, OCCUPIED
+    for x0 in (3.0, 27.0):
+        grid[40:49, int(x0 / RES):int((x0 + 2.0) / RES)] = UNKNOWN
+    return KnownMap(grid, (0.0, 0.0), RES)
+
+
 def test_the_best_position_trades_discoveries_against_the_way_there():
     """A hall of 34 m x 10 m, known but for two unknown bays on its far wall: the robot at x = 2 m, a past
     position 2.5 m away that discovered 60 voxels and one 26 m away that discovered 100. The near one is worth
     about 60 / 1.35 against 100 / 3.6 and is chosen; with the thesis' rule (most discoveries, whatever the way) the
     far one."""
-    grid = np.full((50, 170), FREE, dtype=np.uint8)
-    grid[[0, -1], :], grid[:, [0, -1]] = OCCUPIED, OCCUPIED
-    for x0 in (3.0, 27.0):  # bays of 2 m x 2 m at the top wall, frontiers 1.5 m from the positions below
-        grid[40:49, int(x0 / RES):int((x0 + 2.0) / RES)] = UNKNOWN
-    known = KnownMap(grid, (0.0, 0.0), RES)
+    known = hall_with_two_bays()
     history = [(2.0, 5.0, 0), (4.0, 6.5, 60), (28.0, 6.5, 100), (2.0, 5.0, 0)]
     near = BestPositionPlanner(RADIUS).plan(known, np.array([2.0, 5.0]), history)[0]
     assert near.kind == "best-position" and np.allclose(near.goal, (4.0, 6.5))
@@ -287,11 +292,7 @@ def test_after_a_fruitless_best_position_the_next_plan_goes_to_the_nearest_front
     """The hall again: flown to the near best position, the local agent discovers nothing for 10 steps, so the
     next plan is the nearest frontier's, not the far best position; a mission's check in between (no history)
     does not use up that verdict, and one discovery after arriving keeps the best positions."""
-    grid = np.full((50, 170), FREE, dtype=np.uint8)
-    grid[[0, -1], :], grid[:, [0, -1]] = OCCUPIED, OCCUPIED
-    for x0 in (3.0, 27.0):
-        grid[40:49, int(x0 / RES):int((x0 + 2.0) / RES)] = UNKNOWN
-    known, here = KnownMap(grid, (0.0, 0.0), RES), np.array([4.0, 6.5])
+    known, here = hall_with_two_bays(), np.array([4.0, 6.5])
     for discoveries, frontier_plan in ((0, True), (3, False)):
         planner = BestPositionPlanner(RADIUS)
         history = [(2.0, 5.0, 0), (4.0, 6.5, 60), (28.0, 6.5, 100), (2.0, 5.0, 0)]
