@@ -190,12 +190,13 @@ def per_world(agent: list[dict], random: list[dict], baseline: list[dict]) -> di
         return math.inf if None in steps else float(sum(steps))
     rows, both = [], []
     for world, seeds in mine.items():
-        difference = mean(seeds) - mean(theirs[world])
+        coverage, random_coverage = mean(seeds), mean(theirs[world])
+        difference = coverage - random_coverage
         tie = abs(difference) <= TIE_COVERAGE
         pairs = [(seeds[s]["steps_to_90"], base[world][s]["steps_to_90"]) for s in sorted(seeds)]
         reached = [(a, b) for a, b in pairs if a is not None and b is not None]
         both.extend(reached)
-        rows.append({"world": world, "coverage": round(mean(seeds), 4), "random": round(mean(theirs[world]), 4),
+        rows.append({"world": world, "coverage": round(coverage, 4), "random": round(random_coverage, 4),
                      "baseline": round(mean(base[world]), 4),
                      "reaches_90": all(e["steps_to_90"] is not None for e in seeds.values()),
                      "beats_random": difference > TIE_COVERAGE, "tie": tie,

@@ -145,7 +145,8 @@ def test_greedy_decisions_leave_the_training_stream_as_it_was():
         learner.steps = steps
         learner.act(images, [-1, -1], [False, False], greedy=True)
     assert learner.rng.bit_generator.state == before
-    learner.act(images, [-1, -1], [False, False])  # epsilon > 0 here: training draws
+    learner.steps = 0
+    learner.act(images, [-1, -1], [False, False])  # before learning starts every move is random: it draws
     assert learner.rng.bit_generator.state != before
 
 
