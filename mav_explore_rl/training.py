@@ -121,6 +121,15 @@ def _make_env(world: str, config: EnvConfig) -> MavExploreEnv:
     return MavExploreEnv(world=world, config=config, denoiser=None)
 
 
+def _make_worker_env(world: str, config: EnvConfig) -> MavExploreEnv:
+    """_make_env in a `--vector async` worker, which ignores Ctrl-C: a terminal sends SIGINT to the whole group, and
+    a worker that raised on it would hand its KeyboardInterrupt back to the run as a step's error. The run alone
+    handles the signal and closes its workers."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    return _make_env(world, config)
+
+
 def load_checkpoint(folder: Path) -> dict:
     """The checkpoint.pt of a run folder; ValueError saying why it cannot be used (missing, not a checkpoint)."""
     path = Path(folder) / "checkpoint.pt"
@@ -302,8 +311,9 @@ class Trainer:
         # for them (thesis preset, 2 environments: ~290 steps/s async against ~400 in process).
         if run.demo_steps and learner.steps == 0:
             self.demonstrate()
-        vector_env = gym.vector.AsyncVectorEnv if run.vector == "async" else gym.vector.SyncVectorEnv
-        envs = vector_env([partial(_make_env, run.world, run.env_config) for _ in range(run.envs)],
+        vector_env, make_env = ((gym.vector.AsyncVectorEnv, _make_worker_env) if run.vector == "async"
+                                else (gym.vector.SyncVectorEnv, _make_env))
+        envs = vector_env([partial(make_env, run.world, run.env_config) for _ in range(run.envs)],
                           autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         observations, infos = envs.reset(seed=run.seed + learner.steps)
         channels = run.env_config.frame_channels
