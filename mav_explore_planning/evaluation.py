@@ -173,8 +173,9 @@ def per_world(agent: list[dict], random: list[dict], baseline: list[dict]) -> di
     of three `mav-explore evaluate` JSONs): the worlds it takes to 90 % from every spawn, the worlds it beats
     random on (mean final coverage more than TIE_COVERAGE higher; a tie counted apart, and won when it reaches
     90 % from every spawn in fewer steps in all), its median steps to 90 % against the baseline's on the episodes
-    both reach, and where it is no later than the baseline (episodes, and worlds from every spawn). ValueError
-    when the three did not fly the same episodes."""
+    both reach, and where it is no later than the baseline (episodes, and worlds from every spawn): it reaches
+    90 %, in no more steps than the baseline or where the baseline never does. ValueError when the three did not
+    fly the same episodes."""
     runs = [_by_world(agent), _by_world(random), _by_world(baseline)]
     episodes = [{(w, s) for w, seeds in run.items() for s in seeds} for run in runs]
     if not episodes[0] == episodes[1] == episodes[2]:
@@ -188,21 +189,22 @@ def per_world(agent: list[dict], random: list[dict], baseline: list[dict]) -> di
     def steps_to_90(seeds) -> float:
         steps = [e["steps_to_90"] for e in seeds.values()]
         return math.inf if None in steps else float(sum(steps))
-    rows, both = [], []
+    rows, both, no_later_episodes = [], [], 0
     for world, seeds in mine.items():
         coverage, random_coverage = mean(seeds), mean(theirs[world])
         difference = coverage - random_coverage
         tie = abs(difference) <= TIE_COVERAGE
         pairs = [(seeds[s]["steps_to_90"], base[world][s]["steps_to_90"]) for s in sorted(seeds)]
-        reached = [(a, b) for a, b in pairs if a is not None and b is not None]
-        both.extend(reached)
+        both.extend((a, b) for a, b in pairs if a is not None and b is not None)
+        no_later = [a is not None and a <= (math.inf if b is None else b) for a, b in pairs]
+        no_later_episodes += sum(no_later)
         rows.append({"world": world, "coverage": round(coverage, 4), "random": round(random_coverage, 4),
                      "baseline": round(mean(base[world]), 4),
                      "reaches_90": all(e["steps_to_90"] is not None for e in seeds.values()),
                      "beats_random": difference > TIE_COVERAGE, "tie": tie,
                      "tie_won": tie and steps_to_90(seeds) < steps_to_90(theirs[world]),
                      "steps_to_90": [a for a, _ in pairs], "baseline_steps_to_90": [b for _, b in pairs],
-                     "no_later_than_baseline": len(reached) == len(pairs) and all(a <= b for a, b in reached)})
+                     "no_later_than_baseline": all(no_later)})
     ratio = float(np.median([a for a, _ in both]) / np.median([b for _, b in both])) if both else None
     return {"worlds": len(rows),
             "reaching_90": sum(r["reaches_90"] for r in rows),
@@ -211,6 +213,6 @@ def per_world(agent: list[dict], random: list[dict], baseline: list[dict]) -> di
             "ties_won_by_steps_to_90": sum(r["tie_won"] for r in rows),
             "episodes_both_reach_90": len(both),
             "median_steps_to_90_ratio": None if ratio is None else round(ratio, 3),
-            "episodes_no_later_than_baseline": sum(a <= b for a, b in both),
+            "episodes_no_later_than_baseline": no_later_episodes,
             "worlds_no_later_than_baseline": sum(r["no_later_than_baseline"] for r in rows),
             "per_world": rows}
