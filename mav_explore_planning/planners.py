@@ -30,7 +30,7 @@ from mav_explore_planning.lattice import BLOCKED_SIDE_M, COARSE_SPACING_M, HALF_
 NO_REACHABLE_FRONTIER = "no_reachable_frontier"
 ONLY_BLACKLISTED_FRONTIERS = "only_blacklisted_frontiers"
 FRONTIER_NEAR_M = 2.0  # a past position is still promising while a frontier lies this close to it
-PINCHED_CLEARANCE_M = 0.1  # the clearance a search gives up when no move leaves the robot's node (see below)
+NARROWED_CLEARANCE_M = 0.1  # the clearance a last search gives up before no frontier counts as reachable
 GAIN_HALVED_M = 10.0  # a promising position's discoveries count half when it is this far (in moves) away
 
 
@@ -140,20 +140,26 @@ class FrontierPlanner:
         lattice, node = self._search(known, position, goals)
         if node is None and self._release_blocked_moves():
             lattice, node = self._search(known, position, goals)
+        side = BLOCKED_SIDE_M
         if node is None and self.blocked_moves and not self.narrowed:
             # Cut off by moves that collided again after their release: only they stay out, not the moves beside
             # them. aws_bookstore, spawn 1: a move out of a 0.8 m corridor collided twice a little off its centre
             # line, and the moves 0.1-0.2 m aside, the only way out on the lattice, were kept out with it. Once
             # per mission: a live robot otherwise tried a gap it cannot pass 0.1 m further along for a whole
             # mission (945 plans in 1,500 steps) instead of ending it.
-            self.narrowed = True
-            lattice, node = self._search(known, position, goals, blocked_side_m=0.0)
-        if node is None and not (lattice.steps > 0).any():
-            # Pinched: no move leaves the robot's node, which has the clearance while every move out of it loses
-            # some, between obstacles that the known map shows thicker than they are (primitives 2^41 from spawn
-            # 0, random + best-position: "complete" at 0.20 coverage). The true world let the robot in: once more
-            # with less, for the whole plan (a collision on it blocks that move, as for any plan).
-            lattice, node = self._search(known, position, goals, needed=self.needed_clearance - PINCHED_CLEARANCE_M)
+            self.narrowed, side = True, 0.0
+            lattice, node = self._search(known, position, goals, blocked_side_m=side)
+        if node is None:
+            # The known map shows obstacles up to a voxel thicker than they are, so a passage the robot fits
+            # through can look too narrow: once more with less clearance, for the whole plan, before the frontiers
+            # count as unreachable (a collision on the plan blocks that move, as for any plan).
+            # - Pinched: primitives 2^41 from spawn 0, random + best-position, "complete" at 0.20 coverage. No
+            #   move left the robot's node, which has the clearance while every move out of it loses some.
+            # - A diagonal passage: the TurtleBot 4 maze from spawn 1, dqn + best-position, "complete" at 0.963
+            #   with a 7 m² pocket left. The first move of the zigzag behind it collided twice, at 0.345 m true
+            #   clearance (0.35 needed). The node 0.1 m beside it has 0.435, but only 0.29 from the known walls.
+            lattice, node = self._search(known, position, goals, blocked_side_m=side,
+                                         needed=self.needed_clearance - NARROWED_CLEARANCE_M)
         if node is None:
             near_any = near_mask(frontier, known.resolution)
             _, blacklisted = self._search(known, position, lambda lattice: nodes_near(

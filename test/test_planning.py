@@ -10,6 +10,7 @@ from mav_explore_mapper.commands import ACTION_DIRECTIONS
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, close_with_frame, make_world
+from mav_explore_planning import planners
 from mav_explore_planning.agents import FrontierAgent, RandomAgent
 from mav_explore_planning.frontiers import FrontierMemory, frontier_mask
 from mav_explore_planning.lattice import COMFORT_M, MoveLattice
@@ -260,6 +261,51 @@ def test_a_robot_pinched_between_known_walls_still_finds_the_frontiers():
     assert (lattice.steps >= 0).sum() == 1, "the robot must be pinched for the test to mean anything"
     plan, reason = FrontierPlanner(RADIUS).plan(KnownMap(grid, (0.0, 0.0), RES), position)
     assert plan is not None and plan.moves, reason
+
+
+# The known map around a robot that a dqn + best-position mission left "complete" at 0.963 coverage (the TurtleBot 4
+# maze from spawn 1, step 862), north up ("?" unknown, "." free, "#" occupied), 31 x 45 voxels. The robot is at
+# (4.525, 3.375) m; the way to the frontiers at the top starts down a diagonal passage, where the move down out of
+# the robot's node collided twice (0.345 m true clearance, 0.35 needed), while the nodes beside it keep less than
+# the robot's radius from the known walls.
+DIAGONAL_PASSAGE = [
+    "???????????????????##.##.......", "???????????????????............", "???????????????????............",
+    "???????????????????............", "?????????###########.........#.", "?????????###########........##?",
+    "????????##..................##?", "????????##..................##?", "????????##..................##?",
+    "????????##..............#..####", "????????##.............###?????", "????????##.............###?????",
+    "????????##.............###?????", "????????#..............###?????", "???#######.........#######???##",
+    "???#######.........######????##", "???##..............#?????????#.", "???#...............#?????????#.",
+    "???#...............#?????????#.", "#####.........######????######.", "#####.........######????######.",
+    "..............#????????##......", "..............#????????##......", "..............#????????#.......",
+    ".........######???#######......", ".........######???#######......", ".........#????????##...........",
+    ".........#????????###..........", ".........##???????##...........", ".........##??#######....######.",
+    ".........##??#####......######.", ".........##??##.........##??##.", ".........##??##........###???#.",
+    ".........##??##........###???#.", ".........######........###???#.", ".........####.#........###???#.",
+    ".......................###???#.", ".......................###???#.", ".......................###???#.",
+    "....######################???##", "....#####################????##", "....#??????????????????????????",
+    "....##?????????????????????????", "....#??????????????????????????", "....#???#######################",
+]
+
+
+def test_a_frontier_behind_a_passage_the_known_walls_narrow_is_still_reached(monkeypatch):
+    """The move that collided twice stays blocked; the plan goes round it with 0.1 m less clearance than the
+    robot's radius. Without that last search the frontiers count as unreachable, as they did."""
+    grid = np.array([[{"?": UNKNOWN, ".": FREE, "#": OCCUPIED}[c] for c in row] for row in DIAGONAL_PASSAGE[::-1]],
+                    dtype=np.uint8)
+    known, position, down = KnownMap(grid, (0.0, 0.0), RES), np.array([4.525, 3.375]), 1
+
+    def plan_after_two_collisions() -> tuple:
+        planner = FrontierPlanner(RADIUS)
+        planner.collided(position, down)
+        first, _ = planner.plan(known, position)  # the collided move is let back in once
+        assert first is not None and first.moves[0].action == down
+        planner.collided(position, down)
+        return planner.plan(known, position)
+    plan, reason = plan_after_two_collisions()
+    assert plan is not None and reason == "" and plan.moves[0].action != down
+    assert plan.goal[1] > 6.0  # at the frontiers at the top
+    monkeypatch.setattr(planners, "NARROWED_CLEARANCE_M", 0.0)
+    assert plan_after_two_collisions() == (None, NO_REACHABLE_FRONTIER)
 
 
 def hall_with_two_bays() -> KnownMap:
