@@ -16,7 +16,7 @@ from mav_explore_planning.frontiers import FrontierMemory, frontier_mask
 from mav_explore_planning.lattice import COMFORT_M, MoveLattice
 from mav_explore_planning.mission import STEP_BUDGET, FlownMove, Mission, MissionConfig, SimulatedIO
 from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, ONLY_BLACKLISTED_FRONTIERS, BestPositionPlanner, \
-    FrontierPlanner, KnownMap, planning_clearance
+    FrontierPlanner, KnownMap, move_starts, planning_clearance
 
 RES = 0.2
 RADIUS = planning_clearance(MapperConfig())  # what the planners keep from known obstacles: 0.3 m
@@ -289,24 +289,49 @@ DIAGONAL_PASSAGE = [
 
 def test_a_frontier_behind_a_passage_the_known_walls_narrow_is_still_reached(monkeypatch):
     """The move that collided twice stays blocked; the plan goes round it with 0.1 m less clearance than the
-    robot's radius. Without that last search the frontiers count as unreachable, as they did."""
+    robot's radius. Without that last search the frontiers count as unreachable, as they did. Once a move of such
+    a plan collides, they count as unreachable too: no more plans with less clearance in that mission."""
     grid = np.array([[{"?": UNKNOWN, ".": FREE, "#": OCCUPIED}[c] for c in row] for row in DIAGONAL_PASSAGE[::-1]],
                     dtype=np.uint8)
     known, position, down = KnownMap(grid, (0.0, 0.0), RES), np.array([4.525, 3.375]), 1
 
-    def plan_after_two_collisions() -> tuple:
+    def after_two_collisions() -> FrontierPlanner:
         planner = FrontierPlanner(RADIUS)
         planner.collided(position, down)
         first, _ = planner.plan(known, position)  # the collided move is let back in once
         assert first is not None and first.moves[0].action == down
         planner.collided(position, down)
-        return planner.plan(known, position)
-    plan, reason = plan_after_two_collisions()
+        return planner
+    planner = after_two_collisions()
+    plan, reason = planner.plan(known, position)
     assert plan is not None and reason == "" and plan.moves[0].action != down
     assert plan.goal[1] > 6.0  # at the frontiers at the top
+    planner.collided(position, plan.moves[0].action)
+    assert planner.plan(known, position) == (None, NO_REACHABLE_FRONTIER)
     monkeypatch.setattr(planners, "NARROWED_CLEARANCE_M", 0.0)
-    assert plan_after_two_collisions() == (None, NO_REACHABLE_FRONTIER)
+    assert after_two_collisions().plan(known, position) == (None, NO_REACHABLE_FRONTIER)
 
+
+def test_a_plan_with_less_clearance_that_collides_ends_such_plans_for_the_mission():
+    """A wall whose only door is 0.4 m wide, passable with 0.1 m less clearance than the robot's radius: the plan
+    goes through it. Once its move through the door collides, the frontiers count as unreachable, where a planner
+    that had not squeezed before still tries the door beside that move (so the frontier baseline collided 310
+    times in one episode on aws_small_warehouse_005)."""
+    known = np.full((40, 40), FREE, dtype=np.uint8)
+    known[:, 30:] = UNKNOWN
+    known[:, 20] = OCCUPIED
+    known[8:10, 20] = FREE  # the door, y = 1.6-2.0 m
+    known_map, start = KnownMap(known, (0.0, 0.0), RES), np.array([2.0, 2.0])
+    planner = FrontierPlanner(RADIUS)
+    plan, _ = planner.plan(known_map, start)
+    points, _ = swept_points(start, plan.moves)
+    assert distance_to_occupied(known, points).min() < RADIUS
+    x, y, action = next((x, y, a) for x, y, a in move_starts(start, plan.moves) if a == 2 and x >= 3.6)
+    planner.collided((x, y), action)
+    assert planner.plan(known_map, np.array([x, y])) == (None, NO_REACHABLE_FRONTIER)
+    unsqueezed = FrontierPlanner(RADIUS)
+    unsqueezed.collided((x, y), action)
+    assert unsqueezed.plan(known_map, np.array([x, y]))[0] is not None
 
 def hall_with_two_bays() -> KnownMap:
     """34 m x 10 m, known but for two bays of 2 m x 2 m at its top wall (x 3-5 m and 27-29 m)."""
