@@ -21,6 +21,9 @@ from rclpy.signals import SignalHandlerOptions
 
 DRAIN_LIMIT_S = 1.0  # nodes exit within 2 s of a signal under load, draining and closing included
 EXIT_LIMIT_S = 3.0  # a node still running this long after a signal is ended, exit code 1 (DESIGN: exit within 3 s)
+# What finish() scheduled (an action's result response) is spun and given this long to reach its client before
+# the node is destroyed: with 0.1 s, a client under load waited 60 s for the result of a goal aborted by SIGTERM.
+ANSWER_S = 0.5
 
 
 class StartupError(RuntimeError):
@@ -100,11 +103,11 @@ def _drain(executor: SingleThreadedExecutor, node: Node, quiet_s: float) -> None
 
 
 def _finish(executor: SingleThreadedExecutor, done: Callable[[], bool]) -> None:
-    """Spin until `done()`, within DRAIN_LIMIT_S, then a moment more for the answers that it scheduled."""
+    """Spin until `done()`, then ANSWER_S more for the answers that it scheduled, within DRAIN_LIMIT_S."""
     limit = time.monotonic() + DRAIN_LIMIT_S
     while not done() and time.monotonic() < limit and rclpy.ok():
         executor.spin_once(timeout_sec=0.02)
-    answered = min(time.monotonic() + 0.1, limit)
+    answered = min(time.monotonic() + ANSWER_S, limit)
     while time.monotonic() < answered and rclpy.ok():
         executor.spin_once(timeout_sec=0.02)
 
