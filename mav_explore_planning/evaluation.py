@@ -196,7 +196,7 @@ def per_world(agent: list[dict], random: list[dict], baseline: list[dict]) -> di
         tie = abs(difference) <= TIE_COVERAGE
         pairs = [(seeds[s]["steps_to_90"], base[world][s]["steps_to_90"]) for s in sorted(seeds)]
         both.extend((a, b) for a, b in pairs if a is not None and b is not None)
-        no_later = [a is not None and a <= (math.inf if b is None else b) for a, b in pairs]
+        no_later = [a is not None and (b is None or a <= b) for a, b in pairs]
         no_later_episodes += sum(no_later)
         rows.append({"world": world, "coverage": round(coverage, 4), "random": round(random_coverage, 4),
                      "baseline": round(mean(base[world]), 4),

@@ -19,20 +19,18 @@ but every one was looked at twice without being explored: not complete, and said
 from __future__ import annotations
 
 import heapq
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from mav_explore_planning.frontiers import REACH_M, FrontierMemory, frontier_mask, near_mask, nodes_near
 from mav_explore_planning.lattice import BLOCKED_SIDE_M, COARSE_SPACING_M, HALF_WINDOW_M, SPACING_M, Move, \
-    MoveLattice, moved
+    MoveLattice
 
 NO_REACHABLE_FRONTIER = "no_reachable_frontier"
 ONLY_BLACKLISTED_FRONTIERS = "only_blacklisted_frontiers"
 FRONTIER_NEAR_M = 2.0  # a past position is still promising while a frontier lies this close to it
-NARROWED_CLEARANCE_M = 0.1  # the clearance a last search gives up before no frontier counts as reachable
-SQUEEZED_MATCH_M = 0.05  # a collision this close to the start of a move of the same direction is that move's
+SQUEEZE_CLEARANCE_M = 0.1  # the clearance a last search gives up before no frontier counts as reachable
 GAIN_HALVED_M = 10.0  # a promising position's discoveries count half when it is this far (in moves) away
 
 
@@ -64,8 +62,11 @@ class FrontierPlanner:
         self.blocked_moves: list[list] = []
         self.released: set[tuple[float, float, int]] = set()  # blocked moves let back in once (see below)
         self.narrowed = False  # whether the moves beside the blocked ones were let back in (see below)
-        self.squeezed: list[tuple[float, float, int]] = []  # (x, y, action) of the last plan with less clearance
-        self.squeeze_spent = False  # a move of such a plan collided: no more of them (see below)
+        # Whether the last plan was found with less clearance, and whether a move of such a plan collided (then
+        # no more of them; see _nearest_frontier). Every plan is made anew after a collision on it, so the flag
+        # tells whose move collided.
+        self.squeezed = False
+        self.squeeze_spent = False
 
     def _lattices(self, known: KnownMap, position, whole: bool = True, blocked_side_m: float = BLOCKED_SIDE_M,
                   needed: float | None = None):
@@ -135,7 +136,7 @@ class FrontierPlanner:
         return any(fresh)
 
     def _nearest_frontier(self, known: KnownMap, position) -> tuple[Plan | None, str]:
-        self.squeezed = []
+        self.squeezed = False
         frontier = frontier_mask(known.grid)
         near_allowed = near_mask(frontier & ~self.memory.blacklisted(known.grid, known.resolution),
                                  known.resolution)
@@ -145,42 +146,39 @@ class FrontierPlanner:
         lattice, node = self._search(known, position, goals)
         if node is None and self._release_blocked_moves():
             lattice, node = self._search(known, position, goals)
-        side = BLOCKED_SIDE_M
         if node is None and self.blocked_moves and not self.narrowed:
             # Cut off by moves that collided again after their release: only they stay out, not the moves beside
             # them. aws_bookstore, spawn 1: a move out of a 0.8 m corridor collided twice a little off its centre
             # line, and the moves 0.1-0.2 m aside, the only way out on the lattice, were kept out with it. Once
             # per mission: a live robot otherwise tried a gap it cannot pass 0.1 m further along for a whole
             # mission (945 plans in 1,500 steps) instead of ending it.
-            self.narrowed, side = True, 0.0
-            lattice, node = self._search(known, position, goals, blocked_side_m=side)
-        squeezed = False
+            self.narrowed = True
+            lattice, node = self._search(known, position, goals, blocked_side_m=0.0)
         if node is None and not self.squeeze_spent:
             # The known map shows obstacles up to a voxel thicker than they are, so a passage the robot fits
-            # through can look too narrow: once more with less clearance, for the whole plan, before the frontiers
-            # count as unreachable. Until a move of such a plan collides: every passage then got its try, and
-            # robots went on squeezing at gaps they cannot pass (the frontier baseline on aws_small_warehouse_005
-            # from spawn 1: 310 collisions in 730 more steps, for 0.05 % more coverage).
+            # through can look too narrow: once more with less clearance, for the whole plan, and only the
+            # collided moves kept out, before the frontiers count as unreachable. Until a move of such a plan
+            # collides: from then on the mission ends at its next dead end. Without that bound robots went on
+            # squeezing at gaps they cannot pass (the frontier baseline on aws_small_warehouse_005 from spawn 1:
+            # 310 collisions in 730 more steps, for 0.05 % more coverage).
             # - Pinched: primitives 2^41 from spawn 0, random + best-position, "complete" at 0.20 coverage. No
             #   move left the robot's node, which has the clearance while every move out of it loses some.
             # - A diagonal passage: the TurtleBot 4 maze from spawn 1, dqn + best-position, "complete" at 0.963
             #   with a 7 m² pocket left. The first move of the zigzag behind it collided twice, at 0.345 m true
             #   clearance (0.35 needed). The node 0.1 m beside it has 0.435, but only 0.29 from the known walls.
-            lattice, node = self._search(known, position, goals, blocked_side_m=side,
-                                         needed=self.needed_clearance - NARROWED_CLEARANCE_M)
-            squeezed = node is not None
+            lattice, node = self._search(known, position, goals, blocked_side_m=0.0,
+                                         needed=self.needed_clearance - SQUEEZE_CLEARANCE_M)
+            self.squeezed = node is not None
         if node is None:
             near_any = near_mask(frontier, known.resolution)
             _, blacklisted = self._search(known, position, lambda lattice: nodes_near(
                 near_any, lattice, known.origin, known.resolution) & ~goals(lattice))
             return None, NO_REACHABLE_FRONTIER if blacklisted is None else ONLY_BLACKLISTED_FRONTIERS
-        moves = lattice.moves_to(node)
-        if squeezed:
-            self.squeezed = move_starts(position, moves)
-        return Plan(moves, lattice.position(node), self.name, frontier=True), ""
+        return Plan(lattice.moves_to(node), lattice.position(node), self.name, frontier=True), ""
 
     def plan_to(self, known: KnownMap, position, goal, kind: str) -> Plan | None:
         """A plan to the node nearest to `goal` (world x, y), or None when it is unreachable."""
+        self.squeezed = False
         lattice, node = self._search(known, position, lambda lattice: lattice.point_goal(goal))
         if node is None:
             return None
@@ -192,9 +190,7 @@ class FrontierPlanner:
 
     def collided(self, position, action: int) -> None:
         self.blocked_moves.append([float(position[0]), float(position[1]), int(action), None])
-        if any(a == action and math.hypot(x - position[0], y - position[1]) < SQUEEZED_MATCH_M
-               for x, y, a in self.squeezed):
-            self.squeeze_spent = True
+        self.squeeze_spent = self.squeeze_spent or self.squeezed
 
 
 class BestPositionPlanner(FrontierPlanner):
@@ -213,7 +209,7 @@ class BestPositionPlanner(FrontierPlanner):
 
     def plan(self, known: KnownMap, position, history=None) -> tuple[Plan | None, str]:
         """`history`: (x, y, new voxels) of every step so far."""
-        self.squeezed = []
+        self.squeezed = False
         arrival = self.arrival
         if history is not None:  # the mission's checks (no history) leave the verdict to its next plan
             self.arrival = None
@@ -278,15 +274,6 @@ class BestPositionPlanner(FrontierPlanner):
 
 
 PLANNERS = {"frontier": FrontierPlanner, "best-position": BestPositionPlanner}
-
-
-def move_starts(position, moves: list[Move]) -> list[tuple[float, float, int]]:
-    """(x, y, action) of every move of a plan from `position`: where each starts."""
-    starts, here = [], np.asarray(position, dtype=np.float64)
-    for move in moves:
-        starts.append((float(here[0]), float(here[1]), move.action))
-        here = moved(here, move)
-    return starts
 
 
 def planning_clearance(config) -> float:

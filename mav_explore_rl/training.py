@@ -124,9 +124,8 @@ def _make_env(world: str, config: EnvConfig) -> MavExploreEnv:
 def _make_worker_env(world: str, config: EnvConfig) -> MavExploreEnv:
     """_make_env in a `--vector async` worker, which ignores Ctrl-C: a terminal sends SIGINT to the whole group, and
     a worker that raised on it would hand its KeyboardInterrupt back to the run as a step's error. The run alone
-    handles the signal and closes its workers."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_IGN)
+    handles the signal and closes its workers. SIGTERM keeps its default: gymnasium ends stuck workers with it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     return _make_env(world, config)
 
 

@@ -103,11 +103,11 @@ def _drain(executor: SingleThreadedExecutor, node: Node, quiet_s: float) -> None
 
 
 def _finish(executor: SingleThreadedExecutor, done: Callable[[], bool]) -> None:
-    """Spin until `done()`, then ANSWER_S more for the answers that it scheduled, within DRAIN_LIMIT_S."""
+    """Spin until `done()`, within DRAIN_LIMIT_S, then ANSWER_S more for the answers that it scheduled."""
     limit = time.monotonic() + DRAIN_LIMIT_S
     while not done() and time.monotonic() < limit and rclpy.ok():
         executor.spin_once(timeout_sec=0.02)
-    answered = min(time.monotonic() + ANSWER_S, limit)
+    answered = time.monotonic() + ANSWER_S
     while time.monotonic() < answered and rclpy.ok():
         executor.spin_once(timeout_sec=0.02)
 

@@ -171,16 +171,20 @@ def episode(world: str, seed: int, coverage: float, steps_to_90: int | None) -> 
 def test_per_world_counts_the_worlds_reached_beaten_tied_and_no_later(tmp_path):
     """World a: reached, beats random, later than the baseline once; b: a tie with random won by 110 steps against
     170, no later from both spawns; c: not reached from spawn 0 and below random; d: reached from both spawns,
-    where the baseline reaches 90 % from spawn 1 only, later: no later than the baseline."""
+    where the baseline reaches 90 % from spawn 1 only, later: no later than the baseline; e: reached from spawn 1
+    only, the baseline neither from spawn 0: not no later, that episode not counted."""
     agent = [episode("a", 0, 0.95, 100), episode("a", 1, 0.92, 200), episode("b", 0, 1.0, 50),
              episode("b", 1, 1.0, 60), episode("c", 0, 0.6, None), episode("c", 1, 0.95, 300),
-             episode("d", 0, 0.95, 40), episode("d", 1, 0.96, 45)]
+             episode("d", 0, 0.95, 40), episode("d", 1, 0.96, 45), episode("e", 0, 0.7, None),
+             episode("e", 1, 0.95, 30)]
     random = [episode("a", 0, 0.5, None), episode("a", 1, 0.4, None), episode("b", 0, 1.0, 80),
               episode("b", 1, 0.998, 90), episode("c", 0, 0.8, None), episode("c", 1, 0.8, None),
-              episode("d", 0, 0.5, None), episode("d", 1, 0.5, None)]
+              episode("d", 0, 0.5, None), episode("d", 1, 0.5, None), episode("e", 0, 0.5, None),
+              episode("e", 1, 0.5, None)]
     baseline = [episode("a", 0, 1.0, 150), episode("a", 1, 1.0, 150), episode("b", 0, 1.0, 60),
                 episode("b", 1, 1.0, 70), episode("c", 0, 1.0, 100), episode("c", 1, 0.85, None),
-                episode("d", 0, 0.85, None), episode("d", 1, 0.95, 50)]
+                episode("d", 0, 0.85, None), episode("d", 1, 0.95, 50), episode("e", 0, 0.6, None),
+                episode("e", 1, 0.95, 60)]
     paths = []
     for name, episodes in (("agent", agent), ("random", random), ("baseline", baseline)):
         paths.append(tmp_path / f"{name}.json")
@@ -190,9 +194,9 @@ def test_per_world_counts_the_worlds_reached_beaten_tied_and_no_later(tmp_path):
     assert run.returncode == 0, run.stdout + run.stderr
     result = json.loads(run.stdout)
     assert {k: v for k, v in result.items() if k != "per_world"} == {
-        "worlds": 4, "reaching_90": 3, "beating_random": 2, "ties_with_random": 1, "ties_won_by_steps_to_90": 1,
-        "episodes_both_reach_90": 5, "median_steps_to_90_ratio": round(60 / 70, 3),
-        "episodes_no_later_than_baseline": 6, "worlds_no_later_than_baseline": 2}
+        "worlds": 5, "reaching_90": 3, "beating_random": 3, "ties_with_random": 1, "ties_won_by_steps_to_90": 1,
+        "episodes_both_reach_90": 6, "median_steps_to_90_ratio": round(55 / 65, 3),
+        "episodes_no_later_than_baseline": 7, "worlds_no_later_than_baseline": 2}
     assert [r["world"] for r in result["per_world"] if r["no_later_than_baseline"]] == ["b", "d"]
     # Not the same episodes: refused, naming what to make equal; a file that is not an evaluation: refused too.
     paths[2].write_text(json.dumps({"episodes": baseline[:-1]}))

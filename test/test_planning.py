@@ -16,7 +16,7 @@ from mav_explore_planning.frontiers import FrontierMemory, frontier_mask
 from mav_explore_planning.lattice import COMFORT_M, MoveLattice
 from mav_explore_planning.mission import STEP_BUDGET, FlownMove, Mission, MissionConfig, SimulatedIO
 from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, ONLY_BLACKLISTED_FRONTIERS, BestPositionPlanner, \
-    FrontierPlanner, KnownMap, move_starts, planning_clearance
+    FrontierPlanner, KnownMap, planning_clearance
 
 RES = 0.2
 RADIUS = planning_clearance(MapperConfig())  # what the planners keep from known obstacles: 0.3 m
@@ -139,7 +139,8 @@ def test_moves_that_collide_again_beside_the_centre_of_a_narrow_passage_leave_it
     the moves beside it were kept out with it: the only way out on the lattice, so the mission ended with no
     reachable frontier. A 0.6 m gap (centre line y = 3.1 m) in a wall is the only way to the unknown; moves
     through it collided from 0.1 m below and above the centre line, each again after its release. Only once a
-    mission: when the centre line collides too, the mission ends, as before the fallback."""
+    mission: when the centre line collides too, one plan with less clearance is left, and when that collides,
+    the mission ends."""
     known = np.full((30, 40), FREE, dtype=np.uint8)
     known[:, 25:] = UNKNOWN
     known[:, 15] = OCCUPIED
@@ -155,7 +156,10 @@ def test_moves_that_collide_again_beside_the_centre_of_a_narrow_passage_leave_it
         points, end = swept_points(start, plan.moves)
         through = points[np.abs(points[:, 0] - 3.1) < 0.05]
         assert through.size and np.abs(through[:, 1] - 3.1).max() < 0.05 + 1e-9, attempt  # on the centre line
-    planner.collided(np.array([2.5, 3.1]), 2)  # the centre line collides too: the mission ends
+    planner.collided(np.array([2.5, 3.1]), 2)  # the centre line collides too
+    plan, _ = planner.plan(known_map, start)
+    assert plan is not None and planner.squeezed
+    planner.collided(start, plan.moves[0].action)
     assert planner.plan(known_map, start) == (None, NO_REACHABLE_FRONTIER)
 
 
@@ -289,34 +293,34 @@ DIAGONAL_PASSAGE = [
 
 def test_a_frontier_behind_a_passage_the_known_walls_narrow_is_still_reached(monkeypatch):
     """The move that collided twice stays blocked; the plan goes round it with 0.1 m less clearance than the
-    robot's radius. Without that last search the frontiers count as unreachable, as they did. Once a move of such
-    a plan collides, they count as unreachable too: no more plans with less clearance in that mission."""
+    robot's radius, also when the moves beside blocked ones were let back in earlier in the mission. Without that
+    last search the frontiers count as unreachable, as they did."""
     grid = np.array([[{"?": UNKNOWN, ".": FREE, "#": OCCUPIED}[c] for c in row] for row in DIAGONAL_PASSAGE[::-1]],
                     dtype=np.uint8)
     known, position, down = KnownMap(grid, (0.0, 0.0), RES), np.array([4.525, 3.375]), 1
 
-    def after_two_collisions() -> FrontierPlanner:
+    def after_two_collisions(narrowed_before: bool = False) -> FrontierPlanner:
         planner = FrontierPlanner(RADIUS)
+        planner.narrowed = narrowed_before
         planner.collided(position, down)
         first, _ = planner.plan(known, position)  # the collided move is let back in once
-        assert first is not None and first.moves[0].action == down
+        assert first is not None and first.moves[0].action == down and not planner.squeezed
         planner.collided(position, down)
         return planner
-    planner = after_two_collisions()
-    plan, reason = planner.plan(known, position)
-    assert plan is not None and reason == "" and plan.moves[0].action != down
-    assert plan.goal[1] > 6.0  # at the frontiers at the top
-    planner.collided(position, plan.moves[0].action)
-    assert planner.plan(known, position) == (None, NO_REACHABLE_FRONTIER)
-    monkeypatch.setattr(planners, "NARROWED_CLEARANCE_M", 0.0)
+    for narrowed_before in (False, True):
+        planner = after_two_collisions(narrowed_before)
+        plan, reason = planner.plan(known, position)
+        assert plan is not None and reason == "" and plan.moves[0].action != down, narrowed_before
+        assert planner.squeezed and plan.goal[1] > 6.0  # at the frontiers at the top
+    monkeypatch.setattr(planners, "SQUEEZE_CLEARANCE_M", 0.0)
     assert after_two_collisions().plan(known, position) == (None, NO_REACHABLE_FRONTIER)
 
 
 def test_a_plan_with_less_clearance_that_collides_ends_such_plans_for_the_mission():
     """A wall whose only door is 0.4 m wide, passable with 0.1 m less clearance than the robot's radius: the plan
-    goes through it. Once its move through the door collides, the frontiers count as unreachable, where a planner
-    that had not squeezed before still tries the door beside that move (so the frontier baseline collided 310
-    times in one episode on aws_small_warehouse_005)."""
+    goes through it. Once a move of that plan collides, the frontiers count as unreachable, where a planner whose
+    collided move was not on such a plan lets it back in and squeezes again (so the frontier baseline collided
+    310 times in one episode on aws_small_warehouse_005)."""
     known = np.full((40, 40), FREE, dtype=np.uint8)
     known[:, 30:] = UNKNOWN
     known[:, 20] = OCCUPIED
@@ -325,13 +329,13 @@ def test_a_plan_with_less_clearance_that_collides_ends_such_plans_for_the_missio
     planner = FrontierPlanner(RADIUS)
     plan, _ = planner.plan(known_map, start)
     points, _ = swept_points(start, plan.moves)
-    assert distance_to_occupied(known, points).min() < RADIUS
-    x, y, action = next((x, y, a) for x, y, a in move_starts(start, plan.moves) if a == 2 and x >= 3.6)
-    planner.collided((x, y), action)
-    assert planner.plan(known_map, np.array([x, y])) == (None, NO_REACHABLE_FRONTIER)
+    assert planner.squeezed and distance_to_occupied(known, points).min() < RADIUS
+    planner.collided(start, plan.moves[0].action)
+    assert planner.squeeze_spent and planner.plan(known_map, start) == (None, NO_REACHABLE_FRONTIER)
     unsqueezed = FrontierPlanner(RADIUS)
-    unsqueezed.collided((x, y), action)
-    assert unsqueezed.plan(known_map, np.array([x, y]))[0] is not None
+    unsqueezed.collided(start, plan.moves[0].action)
+    assert unsqueezed.plan(known_map, start)[0] is not None and unsqueezed.squeezed
+
 
 def hall_with_two_bays() -> KnownMap:
     """34 m x 10 m, known but for two bays of 2 m x 2 m at its top wall (x 3-5 m and 27-29 m)."""
