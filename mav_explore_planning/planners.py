@@ -259,7 +259,8 @@ class BestPositionPlanner(FrontierPlanner):
                         continue
                 node = lattice.search_point(records[k, :2])  # the comfortable way when there is one
                 if node is None:
-                    reached = lattice.steps >= 0
+                    if not in_window[k]:  # only the coarse lattice's nodes are looked up in `reached`
+                        reached = lattice.steps >= 0
                     continue
                 if not exact:
                     true = records[k, 2] / (1.0 + lattice.steps[node] * lattice.spacing / self.gain_halved_m)
