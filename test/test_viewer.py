@@ -60,10 +60,12 @@ class FoxgloveClient:
             self.channels = {t: c for t, c in self.channels.items() if c["id"] not in gone}
         elif message["op"] == "status":
             self.statuses.append(message)
-            if "unknown channel" in message["message"]:
-                # foxglove-sdk 0.30.3 was seen (once in about twenty starts) to refuse a subscription sent the
-                # instant a channel created during the client's connection was advertised; ask again.
-                self.subscribe(*(t for t in set(self._subscribed.values()) if t not in self.messages))
+            refused = re.fullmatch(r"Unknown channel ID: (\d+)", message["message"])
+            if refused:
+                # foxglove-sdk 0.30.3 sends a new channel's advertisement before it records the channel as
+                # advertised to this client (ConnectedClient::advertise_channels), so a subscription sent the
+                # instant the advertisement arrives can be refused; the app's answer is to ask again.
+                self.subscribe(*(t for t, c in self.channels.items() if c["id"] == int(refused.group(1))))
         return True
 
     @staticmethod
@@ -88,6 +90,8 @@ class FoxgloveClient:
     def subscribe(self, *topics: str, decode: bool = True) -> None:
         """`decode=False` keeps the payloads as they came: mcap-ros2-support's parser refuses the names rosidl gives
         an action's types ('Explore_FeedbackMessage': no underscore allowed), which the app's parser takes."""
+        if not topics:
+            return
         if not decode:
             self.undecoded.update(topics)
         subscriptions = []
@@ -128,6 +132,17 @@ def forwarding(ros, topic: str) -> bool:
     return any(info.node_name == "viewer_node" for info in ros.get_subscriptions_info_by_topic(topic))
 
 
+def wait_forwarding(client: FoxgloveClient, ros, viewer, *topics: str) -> None:
+    """Wait until viewer_node holds a ROS subscription on every one of `topics`, taking the client's frames
+    meanwhile (a subscription the server refused is asked again only when its status is read)."""
+    import rclpy
+
+    def spin():
+        assert viewer.proc.poll() is None, f"viewer_node exited:\n{viewer.output()}"
+        rclpy.spin_once(ros, timeout_sec=0.05)
+    client.wait(lambda: all(forwarding(ros, t) for t in topics), f"viewer_node subscribing to {topics}", between=spin)
+
+
 @pytest.fixture
 def mapper(start_node, ros):
     start_node("mapper_node", ["-p", "world:=rooms:seed=2", "-p", "map_period:=0.2"])
@@ -157,6 +172,10 @@ def test_the_server_core_advertises_and_withdraws_channels_without_ros():
             client.wait(lambda: "/pose" in client.channels, "/pose advertised")
             assert client.server_info["op"] == "serverInfo"
             assert client.ws.subprotocol == SUBPROTOCOL
+            client.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 99, "channelId": 999}]}))
+            client.wait(lambda: client.statuses, "the refusal of an unknown channel")
+            # The words the client's retry looks for (a changed wording would silently end the retries).
+            assert client.statuses[0]["message"] == "Unknown channel ID: 999", client.statuses
             client.subscribe("/pose")
             wait_until_watched = time.monotonic() + TIMEOUT_S
             while server.watched() != {"/pose"}:
@@ -178,7 +197,7 @@ def test_the_server_core_advertises_and_withdraws_channels_without_ros():
 
 
 def test_a_foxglove_client_sees_the_graph_with_its_schemas_and_decodes_real_messages(start_node, ros, mapper):
-    _, port = start_viewer(start_node)
+    viewer, port = start_viewer(start_node)
     with FoxgloveClient(port) as client:
         mission = ("/step_result", "/map", "/pose", "/esdf_submap", "/collision", "/new_voxels")
         client.wait(lambda: set(mission) <= set(client.channels), "the mapper's topics advertised")
@@ -188,7 +207,7 @@ def test_a_foxglove_client_sees_the_graph_with_its_schemas_and_decodes_real_mess
             assert channel["schema"] == complete_definition(channel["schemaName"]), topic
         assert client.channels["/step_result"]["schemaName"] == "mav_explore_msgs/msg/StepResult"
         client.subscribe("/step_result", "/map")
-        wait_until(lambda: forwarding(ros, "/step_result"), TIMEOUT_S, "viewer_node subscribing", spin_node=ros)
+        wait_forwarding(client, ros, viewer, "/step_result")
         answers = {}
 
         def step():
@@ -266,8 +285,7 @@ def test_a_mission_s_action_feedback_and_status_reach_a_client(start_node, ros, 
             assert client.channels[feedback_topic]["schemaName"] == "mav_explore_msgs/action/Explore_FeedbackMessage"
             client.subscribe(feedback_topic, decode=False)
             client.subscribe(status_topic)
-            wait_until(lambda: forwarding(ros, feedback_topic) and forwarding(ros, status_topic), TIMEOUT_S,
-                       "viewer_node subscribing to the action's topics", spin_node=ros, process=viewer)
+            wait_forwarding(client, ros, viewer, feedback_topic, status_topic)
             wait_until(explore.server_is_ready, TIMEOUT_S, "the explore action server", spin_node=ros)
             sent = explore.send_goal_async(Explore.Goal(max_steps=20, global_planner="frontier"))
             wait_until(sent.done, TIMEOUT_S, "the goal's answer", spin_node=ros)
@@ -322,8 +340,7 @@ def test_only_listed_topics_are_served_and_new_ones_picked_up_as_they_come_and_g
         client.wait(lambda: "/late" in client.channels, "/late advertised once it appeared")
         assert set(client.channels) == {"/late"}
         client.subscribe("/late")
-        wait_until(lambda: forwarding(ros, "/late"), TIMEOUT_S, "viewer_node subscribing to /late", spin_node=ros,
-                   process=viewer)
+        wait_forwarding(client, ros, viewer, "/late")
         client.wait(lambda: client.messages.get("/late"), "a /late message",
                     between=lambda: (late.publish(String(data="hello")), other.publish(String(data="not this"))))
         assert {m.data for m in client.messages["/late"]} == {"hello"}
