@@ -157,8 +157,9 @@ def test_a_paused_mission_holds_and_resumes(start_node, ros, explore_client):
 
 def test_the_launch_mission_runs_to_its_end_and_the_node_exits_by_itself(start_node, ros):
     mapper = start_node("mapper_node", ["-p", "world:=rooms:seed=2"])
+    # start_on_launch: its first reset may meet a mapper still building its world (10 s default timeout)
     explorer = start_node("explore_node", ["-p", "agent:=frontier", "-p", "start_on_launch:=true", "-p",
-                                           "max_steps:=50"], wait=False)
+                                           "max_steps:=50", "-p", "timeout:=60.0"], wait=False)
     assert explorer.proc.wait(timeout=TIMEOUT_S) == 0, explorer.output()
     assert "mission ended (step_budget)" in explorer.output() and "50 steps" in explorer.output()
     assert mapper.proc.poll() is None

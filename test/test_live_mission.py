@@ -30,7 +30,7 @@ def test_explore_node_explores_a_robots_world_through_the_live_mapper(start_node
     robot = start_node("sim_robot_node", ["-p", f"world:={WORLD}", "-p", "speed:=5.0", "-p", "scan_period:=0.02"])
     mapper = start_node("mapper_node", LIVE)
     explorer = start_node("explore_node", ["-p", "mode:=live", "-p", "agent:=frontier", "-p", "start_on_launch:=true",
-                                           "-p", "max_steps:=1500"], wait=False)
+                                           "-p", "max_steps:=1500", "-p", "timeout:=60.0"], wait=False)
     wait_until(lambda: explorer.proc.poll() is not None, 240.0, "explore_node to end its mission", spin_node=ros,
                process=explorer)
     assert explorer.proc.returncode == 0, explorer.output()

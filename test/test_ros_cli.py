@@ -147,10 +147,12 @@ def test_rates_are_reported_as_ros2_topic_hz_does():
 def test_topics_nodes_and_parameters_as_ros2_shows_them(start_node, ros, mapper):
     start_node("explore_node", ["-p", "agent:=frontier"])
     listed, nodes, info, world, explore_parameters, read_only, services, actions = run_all(
-        command("topic", "list", "-t", "--spin-time", "5"), command("node", "list"),  # the default spin time
-        command("topic", "info", "/step_result", "-v"), command("param", "get", "/mapper_node", "world"),
+        # eight new processes discover the graph at once on 2 cores: the lists and counts look at it for longer
+        # than the default 5 s
+        command("topic", "list", "-t", "--spin-time", "10"), command("node", "list", "--spin-time", "10"),
+        command("topic", "info", "/step_result", "-v", "--spin-time", "10"), command("param", "get", "/mapper_node", "world"),
         command("param", "list", "explore_node"), command("param", "set", "/mapper_node", "mode", "live"),
-        command("service", "list", "--spin-time", "5"), command("action", "list", "--spin-time", "5"))
+        command("service", "list", "--spin-time", "10"), command("action", "list", "--spin-time", "10"))
     assert services.returncode == 0 and "/reset" in services.stdout.split(), services.stderr
     assert services.stdout.split() == sorted(services.stdout.split())
     assert "/mapper_node/get_parameters" not in services.stdout and "/_action/" not in services.stdout
@@ -181,6 +183,11 @@ def test_echo_once_with_a_field_and_hz_follow_the_mapper_stepping(background, ro
                "the three commands subscribing", spin_node=ros)  # each once it has found the topic's publisher
     answers = []
     hz.wait_output("average rate:", ros, between=lambda: answers.append(mapper.step(len(answers) % 4)))
+    # The graph lists an echo's subscription before the mapper has matched it: step on until both have had theirs.
+    deadline = time.monotonic() + TIMEOUT_S
+    while coverage.proc.poll() is None or pose.proc.poll() is None:
+        assert time.monotonic() < deadline, f"{coverage.output()!r} {pose.output()!r}"
+        answers.append(mapper.step(len(answers) % 4))
     assert coverage.wait() == 0 and pose.wait() == 0
     value, end = coverage.output().split("\n")[:2]
     assert end == "---" and float(value) in [pytest.approx(a.coverage) for a in answers]
@@ -265,6 +272,7 @@ def test_ctrl_c_cancels_the_goal(start_node, background, ros, mapper):
     explore = start_node("explore_node", ["-p", "agent:=frontier"])
     goal = background("action", "send-goal", "explore", "mav_explore_msgs/action/Explore",
                       "{max_steps: 1000000}")
+    goal.wait_output("Goal accepted with ID", ros)  # feedback can be printed before the goal's answer is handled
     goal.wait_output("Feedback:", ros)
     goal.proc.send_signal(signal.SIGINT)
     assert goal.wait() == 130, goal.err.read_text()
