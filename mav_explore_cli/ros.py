@@ -28,6 +28,7 @@ import yaml
 # 3.6 s on the loaded 2-core VM (5 of 8 tries over 2 s, so 2 s listed some of them only).
 SPIN_TIME_S = 5.0
 LOOKUP_TIMEOUT_S = 10.0
+PARAMETER_RESEND_S = 2.0
 TRUNCATE_LENGTH = 128  # array elements printed, as ros2 topic echo prints them
 # Services every node has (parameters) and those that make up an action: not what a user calls by hand.
 PARAMETER_SERVICES = {"describe_parameters", "get_parameter_types", "get_parameters", "get_type_description",
@@ -336,8 +337,19 @@ def _answer(node, future):
     return future.result()
 
 
+def _parameter_answer(node, ask):
+    """The answer to a parameter request, `ask()` giving its future; asked again every PARAMETER_RESEND_S (each is
+    idempotent): Fast DDS drops a reply while the node's reply writer has not matched this new process yet."""
+    asked = []
+    while True:
+        asked.append(ask())
+        answered = spin_until(node, lambda: next((f for f in asked if f.done()), None), PARAMETER_RESEND_S)
+        if answered is not None:
+            return answered.result()
+
+
 def _parameter_names(node, client) -> list[str]:
-    return sorted(_answer(node, client.list_parameters()).result.names)
+    return sorted(_parameter_answer(node, client.list_parameters).result.names)
 
 
 def param_list(args, node) -> int:
@@ -357,7 +369,7 @@ def param_get(args, node) -> int:
     from rcl_interfaces.msg import ParameterType
     from rclpy.parameter import parameter_value_to_python
     name, client = _parameter_client(node, args.node_name, args.timeout)
-    values = _answer(node, client.get_parameters([args.parameter_name])).values
+    values = _parameter_answer(node, lambda: client.get_parameters([args.parameter_name])).values
     if not values or values[0].type == ParameterType.PARAMETER_NOT_SET:  # none for an undeclared parameter
         raise NotOnGraph("parameter", args.parameter_name, _parameter_names(node, client), owner=name)
     value = values[0]
@@ -375,7 +387,7 @@ def param_set(args, node) -> int:
     if args.parameter_name not in _parameter_names(node, client):
         raise NotOnGraph("parameter", args.parameter_name, _parameter_names(node, client), owner=name)
     parameter = ParameterMsg(name=args.parameter_name, value=get_parameter_value(args.value))
-    result = _answer(node, client.set_parameters([parameter])).results[0]
+    result = _parameter_answer(node, lambda: client.set_parameters([parameter])).results[0]
     if not result.successful:
         print(f"Setting parameter failed: {result.reason}", file=sys.stderr)
         return 1
