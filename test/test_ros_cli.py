@@ -150,7 +150,8 @@ def test_topics_nodes_and_parameters_as_ros2_shows_them(start_node, ros, mapper)
         # eight new processes discover the graph at once on 2 cores: the lists and counts look at it for longer
         # than the default 5 s
         command("topic", "list", "-t", "--spin-time", "10"), command("node", "list", "--spin-time", "10"),
-        command("topic", "info", "/step_result", "-v", "--spin-time", "10"), command("param", "get", "/mapper_node", "world"),
+        command("topic", "info", "/step_result", "-v", "--spin-time", "10"),
+        command("param", "get", "/mapper_node", "world"),
         command("param", "list", "explore_node"), command("param", "set", "/mapper_node", "mode", "live"),
         command("service", "list", "--spin-time", "10"), command("action", "list", "--spin-time", "10"))
     assert services.returncode == 0 and "/reset" in services.stdout.split(), services.stderr
