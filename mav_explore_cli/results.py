@@ -1,0 +1,146 @@
+"""`mav-explore results`: the current results tables, made from the summary JSON committed in docs/results/.
+
+`mav-explore results` prints the README's table; `--full` the tables of docs/results/results.md. A test compares
+both with what is committed, so a table cannot drift from the JSON it came from. Intervals are 95 % percentile
+bootstraps of the episodes' final coverage (pure Python, seeded: the same JSON always prints the same table).
+"""
+from __future__ import annotations
+
+import json
+import random
+import statistics
+from pathlib import Path
+
+# The repository's docs/results: from the working directory (the repository root, as every command of the README
+# runs), else beside the sources (a checkout imported in place).
+RESULTS = next((folder for folder in (Path("docs") / "results",
+                                      Path(__file__).resolve().parent.parent / "docs" / "results")
+                if folder.is_dir()), Path("docs") / "results")
+
+# The suite's evaluations, in the order of the table: (file, label).
+SUITE = (("suite_dqn_best-position.json", "dqn (shipped model)", "best-position"),
+         ("suite_dqn_none.json", "dqn (shipped model)", "none"),
+         ("suite_frontier_none.json", "frontier (baseline)", "none"),
+         ("suite_random_best-position.json", "random", "best-position"))
+RESAMPLES = 10_000
+
+
+def add_parser(commands) -> None:
+    parser = commands.add_parser("results", help="the current results tables (markdown), from docs/results/",
+                                 description=__doc__)
+    parser.add_argument("--full", action="store_true", help="every table of docs/results/results.md")
+    parser.add_argument("--folder", type=Path, default=RESULTS, help="the summary JSON's folder (default: docs/results)")
+    parser.set_defaults(run=run)
+
+
+def run(args) -> int:
+    try:
+        print(full_tables(args.folder) if args.full else readme_table(args.folder), end="")
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        print(f"mav-explore results: '{args.folder}' does not hold the results' summaries "
+              f"({type(exc).__name__}: {exc})")
+        return 2
+    return 0
+
+
+def interval(values: list[float], seed: int = 0) -> tuple[float, float, float]:
+    """(mean, low, high): the mean and its 95 % percentile-bootstrap interval."""
+    if len(values) < 2:
+        mean = statistics.fmean(values) if values else float("nan")
+        return mean, mean, mean
+    rng = random.Random(seed)
+    n = len(values)
+    means = sorted(statistics.fmean(rng.choices(values, k=n)) for _ in range(RESAMPLES))
+    return statistics.fmean(values), means[int(0.025 * RESAMPLES)], means[int(0.975 * RESAMPLES) - 1]
+
+
+def _load(folder: Path, name: str) -> dict:
+    return json.loads((Path(folder) / name).read_text())
+
+
+def _suite_rows(folder: Path):
+    for name, agent, planner in SUITE:
+        result = _load(folder, name)
+        episodes = result["episodes"]
+        mean, low, high = interval([e["final_coverage"] for e in episodes])
+        reached = [e["steps_to_90"] for e in episodes if e["steps_to_90"] is not None]
+        steps = sum(e["steps"] for e in episodes)
+        collisions = sum(e["collisions"] for e in episodes)
+        premature = sum(bool(e.get("premature_end")) for e in episodes)
+        yield (agent, planner, f"{mean:.3f} [{low:.3f}, {high:.3f}]", f"{len(reached)}/{len(episodes)}",
+               f"{statistics.median(reached):g}" if reached else "–", f"{100.0 * collisions / steps:.2f}",
+               str(premature))
+
+
+def _table(header: tuple, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def suite_table(folder: Path = RESULTS) -> str:
+    return _table(("local agent", "global planner", "mean final coverage [95 %]", "episodes to 90 %",
+                   "median steps to 90 %", "collisions / 100 steps", "premature ends"), _suite_rows(folder))
+
+
+def training_table(folder: Path = RESULTS) -> str:
+    policies = _load(folder, "training.json")["policies"]
+    def cell(entry):
+        return f"{entry['mean']:.3f} [{entry['low']:.3f}, {entry['high']:.3f}]"
+    rows = [(name, cell(p["all"]), cell(p["primitives"]), cell(p["rooms"]),
+             f"{p['all']['collisions_per_100_steps']:.2f}") for name, p in policies.items()]
+    return _table(("policy", "all 80 episodes", "primitives (40)", "rooms (40)", "collisions / 100 steps"), rows)
+
+
+def readme_table(folder: Path = RESULTS) -> str:
+    """The README's results: the mission suite."""
+    return suite_table(folder)
+
+
+def per_world_table(folder: Path = RESULTS) -> str:
+    episodes = {}
+    for name, agent, planner in SUITE:
+        for e in _load(folder, name)["episodes"]:
+            episodes.setdefault(e["world"], {}).setdefault((agent, planner), []).append(e)
+    columns = [(agent, planner) for _, agent, planner in SUITE]
+    header = ("world",) + tuple(f"{a.split(' ')[0]}{' + bp' if p == 'best-position' else ''}" for a, p in columns)
+    rows = []
+    for world, by_agent in episodes.items():
+        cells = []
+        for column in columns:
+            runs = sorted(by_agent.get(column, []), key=lambda e: e["seed"])
+            cells.append(" / ".join(f"{e['final_coverage']:.2f} ({_steps(e['steps_to_90'])})" for e in runs))
+        rows.append((_world_name(world),) + tuple(cells))
+    return _table(header, rows)
+
+
+def _steps(steps) -> str:
+    return "–" if steps is None else str(steps)
+
+
+def _world_name(spec: str) -> str:
+    if spec.startswith("map:"):
+        return "/".join(Path(spec[4:]).with_suffix("").parts[-2:])
+    return spec.replace("seed=2199023255552", "seed=2^41").replace("seed=2199023255553", "seed=2^41+1")
+
+
+def targets_table(folder: Path = RESULTS) -> str:
+    p = _load(folder, "suite_per_world.json")
+    rows = [("worlds taken to 90 % from both spawns", f"{p['reaching_90']} of {p['worlds']}"),
+            ("worlds where it beats random + best-position (ties: within 0.005)",
+             f"{p['beating_random']}, {p['ties_with_random']} ties "
+             f"({p['ties_won_by_steps_to_90']} won on the steps to 90 %)"),
+            ("median steps to 90 % against the frontier baseline's (episodes both reach)",
+             f"{p['median_steps_to_90_ratio']:.2f}× ({p['episodes_both_reach_90']} episodes)"),
+            ("no later than the frontier baseline", f"{p['episodes_no_later_than_baseline']} episodes, "
+                                                   f"{p['worlds_no_later_than_baseline']} worlds from both spawns")]
+    return _table(("dqn + best-position, world by world", "now"), rows)
+
+
+def full_tables(folder: Path = RESULTS) -> str:
+    return ("## Missions on the default suite\n\n" + suite_table(folder)
+            + "\n## World by world (dqn + best-position against random + best-position and the baseline)\n\n"
+            + targets_table(folder)
+            + "\n## Final coverage per world (steps to 90 % in brackets; spawn 0 / spawn 1; bp = best-position)\n\n"
+            + per_world_table(folder)
+            + "\n## Training score of the shipped model (training rules, unseen worlds)\n\n" + training_table(folder))
