@@ -1,7 +1,13 @@
-"""Worlds: the thesis' primitives, rooms, and every real map in ../shared/maps, read as map_server reads them."""
+"""Worlds: the thesis' primitives, rooms, mazes, forests, the kinds users explore (offices, flats, warehouses,
+mines, caves), and every real map in ../shared/maps, read as map_server reads them.
+
+`python test/test_worlds.py` writes one seeded picture per world kind to docs/img/worlds/ (for
+docs/reference/worlds.md)."""
 from __future__ import annotations
 
 import hashlib
+import math
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,7 +19,9 @@ from mav_explore_mapper.commands import DOWN, LEFT, RIGHT, UP
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.map_files import FREE, OCCUPIED, UNKNOWN, load_map_yaml, resample_occupancy
 from mav_explore_mapper.simulation import SimulatedMapper
-from mav_explore_mapper.worlds import World, WorldSpecError, close_with_frame, make_world
+from mav_explore_mapper.ground_truth import GroundTruth
+from mav_explore_mapper.worlds import (World, WorldSpecError, close_with_frame, flat_layout, make_world, mine_layout,
+                                       office_layout)
 
 MAP_FILES = sorted(MAPS.glob("*/*.yaml"))
 
@@ -171,13 +179,25 @@ def test_a_map_coarser_than_the_voxels_is_resampled_pixel_for_voxels(tmp_path):
 
 
 @pytest.mark.parametrize("spec, message", [
-    ("caves:seed=1", "unknown world kind"), ("rooms:seed", "key=value"), ("rooms:seed=x", "not a number"),
+    ("volcano:seed=1", "unknown world kind"), ("rooms:seed", "key=value"), ("rooms:seed=x", "not a number"),
     ("rooms:seed=1,colour=3", "colour"), ("map:", "needs a path"), ("map:/nonexistent/map.yaml", "cannot read"),
     ("rooms:width=-5", "option 'width' must be a positive"), ("primitives:height=0", "option 'height'"),
     ("primitives:width=1e9", "more than the limit of 25,000,000"), ("rooms:seed=-1", "option 'seed'"),
     ("maze:corridor_width=0", "option 'corridor_width'"), ("maze:width=2", "no room for one corridor"),
     ("forest:trees=-1", "option 'trees'"), ("forest:min_radius=0.5,max_radius=0.2", "min_radius"),
-    ("rooms:door_width=nan", "option 'door_width'"), ("primitives:max_objects=2.5", "max_objects")])
+    ("rooms:door_width=nan", "option 'door_width'"), ("primitives:max_objects=2.5", "max_objects"),
+    ("office:corridors=3", "option 'corridors'"), ("office:door_width=0", "option 'door_width'"),
+    ("office:closed=1.5", "option 'closed'"), ("office:min_room=5,max_room=3", "min_room"),
+    ("office:min_room=1", "option 'min_room'"), ("office:height=6", "options 'width', 'height'"),
+    ("office:corridors=1.5", "corridors"), ("office:wall=-0.1", "option 'wall'"),
+    ("flat:hall_width=-1", "option 'hall_width'"), ("flat:extra_doors=2", "option 'extra_doors'"),
+    ("flat:width=3", "options 'width', 'height'"), ("flat:tunnels=3", "tunnels"),
+    ("warehouse:min_aisle=3,max_aisle=2", "min_aisle"), ("warehouse:pallets=2.5", "pallets"),
+    ("warehouse:shelf=0", "option 'shelf'"), ("warehouse:dock=40", "dock"),
+    ("mine:min_width=0", "option 'min_width'"), ("mine:tunnels=0", "option 'tunnels'"),
+    ("mine:bend=90", "option 'bend'"), ("mine:min_length=30", "min_length"), ("mine:width=3", "max_width"),
+    ("cave:porosity=0.99", "option 'porosity'"), ("cave:squeeze=0.1", "option 'squeeze'"),
+    ("cave:scale=inf", "option 'scale'"), ("cave:colour=1", "colour")])
 def test_bad_world_specs_are_refused_clearly(spec, message):
     with pytest.raises(WorldSpecError, match=message):
         make_world(spec)
@@ -189,3 +209,231 @@ def test_a_truncated_map_image_is_refused(tmp_path):
     (tmp_path / "m.pgm").write_bytes(data[:len(data) // 3])
     with pytest.raises(WorldSpecError, match="cannot read map image"):
         make_world(f"map:{path}")
+
+
+# ------------------------------------------------------------------------------ kinds like the worlds users explore
+NEW_KINDS = ("office", "flat", "warehouse", "mine", "cave")
+ALL_KINDS = ("primitives", "rooms", "maze", "forest") + NEW_KINDS
+PICTURES = Path(__file__).resolve().parents[1] / "docs" / "img" / "worlds"
+NEEDED = MapperConfig().robot_radius + MapperConfig().collision_margin  # 0.35 m
+
+
+@pytest.mark.parametrize("kind", NEW_KINDS)
+def test_new_kinds_are_seeded_closed_and_of_the_existing_kinds_size(kind):
+    a, b, c = make_world(f"{kind}:seed=4"), make_world(f"{kind}:seed=4"), make_world(f"{kind}:seed=5")
+    assert a.occupied.tobytes() == b.occupied.tobytes() and (a.occupied != c.occupied).any()
+    assert a.spec == f"{kind}:seed=4" and a.resolution == 0.2 and a.origin == (0.0, 0.0)
+    assert a.occupied[0].all() and a.occupied[-1].all() and a.occupied[:, 0].all() and a.occupied[:, -1].all()
+    assert 20.0 <= a.size_m[0] <= 40.0 and 15.0 <= a.size_m[1] <= 30.0
+    assert 0.1 < (~a.occupied).mean() < 0.95
+    small = make_world(f"{kind}:seed=4,width=30,height=20")
+    assert small.size_m == (30.0, 20.0)
+    fine = make_world(f"{kind}:seed=4", resolution=0.1)
+    assert fine.shape == (2 * a.shape[0], 2 * a.shape[1])
+
+
+@pytest.mark.parametrize("kind", NEW_KINDS)
+def test_all_free_space_of_a_new_kind_is_reachable_from_any_spawn_at_the_robots_clearance(kind):
+    """One free region; the robot's navigable region (radius + margin) is one piece holding every place it fits,
+    and what it can observe from there is every free cell (so coverage can reach 1 from every spawn)."""
+    for seed in range(5):
+        world = make_world(f"{kind}:seed={seed}")
+        assert free_regions(world) == 1, f"{world.spec}: {free_regions(world)} free regions"
+        truth = GroundTruth(world, MapperConfig())
+        fits = (truth.clearance >= NEEDED).astype(np.uint8)
+        count, _, stats, _ = cv2.connectedComponentsWithStats(fits, connectivity=4)
+        assert len(truth.spawn_cells) >= 0.995 * fits.sum(), \
+            f"{world.spec}: the spawn region holds {len(truth.spawn_cells)} of {fits.sum()} places the robot fits"
+        assert truth.observable_count >= 0.995 * truth.connected_count, \
+            f"{world.spec}: {truth.observable_count} of {truth.connected_count} free voxels observable"
+
+
+@pytest.mark.parametrize("spec", [
+    "office:seed=3,corridors=2", "office:seed=4,min_room=3,max_room=3,width=20,height=15", "office:seed=5,closed=1",
+    "office:seed=6,extra_doors=1,door_width=1.2,wall=0.1", "flat:seed=3,width=60,height=45",
+    "flat:seed=4,min_room=2,max_room=2.2,hall_width=1.2", "warehouse:seed=3,min_aisle=1.2,max_aisle=1.2",
+    "warehouse:seed=4,cross_aisles=0,dock=3,width=25,height=40", "mine:seed=3,tunnels=40,bend=20",
+    "mine:seed=4,min_width=1.2,max_width=1.2,width=20,height=15", "cave:seed=3,porosity=0.35,scale=1.5",
+    "cave:seed=4,squeeze=1.4,scale=6,width=60,height=45"])
+def test_option_variants_stay_one_navigable_region(spec):
+    world = make_world(spec)
+    truth = GroundTruth(world, MapperConfig())
+    assert free_regions(world) == 1
+    assert len(truth.spawn_cells) >= 0.995 * (truth.clearance >= NEEDED).sum()
+    assert truth.observable_count >= 0.99 * truth.connected_count
+
+
+def door_is_off_lattice(door, res: float, spawn: tuple[float, float], step: float = 0.5) -> bool:
+    """True when no row (or column) of the moves' lattice from the spawn passes the door with the robot's clearance
+    on both sides: the door's span shrunk by the clearance holds no lattice position."""
+    lo, hi, start = ((door.c0 * res, door.c1 * res, spawn[0]) if door.across_rows else
+                     (door.r0 * res, door.r1 * res, spawn[1]))
+    lo, hi = lo + NEEDED, hi - NEEDED
+    return math.floor((hi - start) / step) < math.ceil((lo - start) / step)
+
+
+def door_gap(world: World, door) -> tuple[bool, bool]:
+    """(the door's cells are free, the wall is closed on both ends of it): the gap is exactly the door."""
+    o = world.occupied
+    if door.across_rows:
+        return (not o[door.r0:door.r1, door.c0:door.c1].any(),
+                bool(o[door.r0:door.r1, door.c0 - 1].all() and o[door.r0:door.r1, door.c1].all()))
+    return (not o[door.r0:door.r1, door.c0:door.c1].any(),
+            bool(o[door.r0 - 1, door.c0:door.c1].all() and o[door.r1, door.c0:door.c1].all()))
+
+
+def test_office_doors_are_one_metre_gaps_in_thin_walls_at_random_places_some_off_the_lattice_some_closed():
+    off_lattice = on_lattice = closed = 0
+    for seed in range(5):
+        plan = office_layout(seed)
+        world, res = plan.world, plan.world.resolution
+        assert plan.rooms >= 12 and len(plan.doors) >= plan.rooms
+        mapper = SimulatedMapper()
+        spawn = mapper.reset(seed, world).pose[:2]
+        for door in plan.doors:
+            span = (door.c1 - door.c0) if door.across_rows else (door.r1 - door.r0)
+            thickness = (door.r1 - door.r0) if door.across_rows else (door.c1 - door.c0)
+            assert span * res == pytest.approx(1.0) and thickness == 1  # a 1.0 m door in a 0.15 m wall
+            is_free, bounded = door_gap(world, door)
+            assert bounded and is_free == door.open
+            if door.open:
+                off = door_is_off_lattice(door, res, spawn)
+                off_lattice, on_lattice = off_lattice + off, on_lattice + (not off)
+            else:
+                closed += 1
+        # Door places are not on any 0.5 m lattice: their edges take many offsets modulo 0.5 m.
+        offsets = {round((d.c0 if d.across_rows else d.r0) * res % 0.5, 3) for d in plan.doors}
+        assert len(offsets) >= 3, offsets
+    assert off_lattice >= 10 and on_lattice >= 10 and closed >= 5, (off_lattice, on_lattice, closed)
+    # Two crossing corridors; at 5 cm the walls are 15 cm (three cells) and the doors exactly 1.0 m.
+    two = office_layout(1, corridors=2)
+    assert free_regions(two.world) == 1 and two.rooms >= 12
+    fine = office_layout(2, resolution=0.05)
+    assert free_regions(fine.world) == 1
+    for door in fine.doors:
+        assert {door.r1 - door.r0, door.c1 - door.c0} == {3, 20}
+
+
+def test_flat_rooms_open_off_a_hall_through_point_nine_metre_doors():
+    for seed in range(5):
+        plan = flat_layout(seed)
+        world = plan.world
+        assert plan.rooms >= 6
+        spans = sorted((d.c1 - d.c0) if d.across_rows else (d.r1 - d.r0) for d in plan.doors if d.open)
+        assert spans.count(5) >= len(spans) - 1, spans  # 0.9 m: 4.5 cells, rounded up; one wide opening
+        assert all(door_gap(world, d)[1] for d in plan.doors)
+        # Close every door: the flat falls apart into its rooms and the hall.
+        shut = world.occupied.copy()
+        for d in plan.doors:
+            shut[d.r0:d.r1, d.c0:d.c1] = True
+        pieces = cv2.connectedComponents((~shut).astype(np.uint8), connectivity=4)[0] - 1
+        assert pieces == plan.rooms + 1
+    fine = flat_layout(0, resolution=0.1)  # at 0.1 m a 0.9 m door is exactly nine cells
+    spans = sorted((d.c1 - d.c0) if d.across_rows else (d.r1 - d.r0) for d in fine.doors)
+    assert spans.count(9) >= len(spans) - 1, spans
+
+
+def test_warehouse_aisles_between_long_shelves_are_within_their_range():
+    for seed in range(5):
+        world = make_world(f"warehouse:seed={seed}")
+        res = world.resolution
+        # Along a column through the racks (the one crossing the most shelves), between its first and last shelf:
+        # shelves 1.0 m deep alternate with aisles of 1.2-2.5 m.
+        def runs(column: int) -> tuple[np.ndarray, np.ndarray]:
+            line = np.concatenate([[1], world.occupied[:, column].astype(np.int8), [1]])
+            edges = np.flatnonzero(np.diff(line))  # blocked->free at even places, free->blocked at odd ones
+            free_runs = np.stack([edges[0::2], edges[1::2]], axis=1)
+            return free_runs[:, 0], free_runs[:, 1]  # starts and ends of the free runs
+        def shelves(column: int) -> int:
+            starts, ends = runs(column)
+            return int(np.isclose((starts[1:] - ends[:-1]) * res, 1.0).sum())
+        column = max(range(1, world.shape[1] - 1), key=shelves)
+        starts, ends = runs(column)
+        blocked = (starts[1:] - ends[:-1]) * res
+        is_shelf = np.flatnonzero(np.isclose(blocked, 1.0))
+        inside = slice(is_shelf[0], is_shelf[-1] + 1)
+        assert len(is_shelf) >= 6 and np.allclose(blocked[inside], 1.0), blocked
+        aisles = ((ends - starts) * res)[is_shelf[0] + 1:is_shelf[-1] + 1]
+        assert aisles.min() >= 1.2 - 1e-9 and aisles.max() <= 2.5 + res, aisles
+        # Shelves are long thin rectangles: each at least 10 times as long as deep.
+        count, _, stats, _ = cv2.connectedComponentsWithStats(world.occupied[1:-1, 1:-1].astype(np.uint8), 4)
+        long_ones = stats[1:][stats[1:, cv2.CC_STAT_WIDTH] >= 10 * stats[1:, cv2.CC_STAT_HEIGHT]]
+        assert len(long_ones) >= 6
+
+
+def test_mine_tunnels_are_at_least_their_width_along_every_centreline_and_at_every_angle():
+    headings = []
+    for seed in range(5):
+        plan = mine_layout(seed)
+        world, res = plan.world, plan.world.resolution
+        assert len(plan.tunnels) >= 10
+        distance = cv2.distanceTransform((~world.occupied).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        for points, width in plan.tunnels:
+            assert 1.2 <= width <= 2.4
+            # Dense samples of the centreline: the nearest blocked cell centre is farther than half the width
+            # (less the sample's distance to its cell centre, at most res / sqrt(2)).
+            t = np.linspace(0, 1, 5)[:, None]
+            samples = (points[:-1, None] * (1 - t.T[..., None]) + points[1:, None] * t.T[..., None]).reshape(-1, 2)
+            rows, cols = (samples[:, 1] / res).astype(int), (samples[:, 0] / res).astype(int)
+            narrowest = 2 * distance[rows, cols].min() * res
+            assert narrowest >= width - 2 * res / math.sqrt(2) - 1e-6, (world.spec, width, narrowest)
+            assert narrowest >= 1.2 - 2 * res / math.sqrt(2) - 1e-6
+            steps = np.diff(points, axis=0)
+            headings.extend(np.degrees(np.arctan2(steps[:, 1], steps[:, 0])) % 90.0)
+    headings = np.array(headings)
+    assert (np.minimum(headings, 90 - headings) > 10).mean() > 0.5, "most tunnel steps lie > 10 deg off the axes"
+    assert np.histogram(headings, bins=9, range=(0, 90))[0].min() > 0.03 * len(headings), "every angle occurs"
+
+
+def test_cave_squeezes_are_at_least_a_metre_and_its_chambers_of_every_size():
+    offsets = np.arange(-2, 3)
+    disc = (np.hypot(*np.meshgrid(offsets, offsets)) <= 2.5).astype(np.uint8)  # cell centres of a 1.0 m disc
+    for seed in range(5):
+        world = make_world(f"cave:seed={seed}")
+        free = (~world.occupied).astype(np.uint8)
+        roam = cv2.erode(free, disc, borderValue=0)
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(roam, connectivity=8)
+        largest = (labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))).astype(np.uint8)
+        reached = cv2.dilate(largest, disc).astype(bool)
+        assert reached[free.astype(bool)].mean() > 0.995, f"{world.spec}: free space behind a squeeze under 1 m"
+        widest = 2 * cv2.distanceTransform(free, cv2.DIST_L2, 5).max() * world.resolution
+        assert widest >= 3.0, f"{world.spec}: no chamber ({widest:.1f} m)"
+        assert 0.3 < free.mean() < 0.7
+
+
+def test_every_world_kind_has_its_picture_in_the_docs():
+    for kind in ALL_KINDS:
+        picture = PICTURES / f"{kind}.png"
+        assert picture.is_file() and picture.stat().st_size < 60_000, picture
+
+
+def write_world_pictures(directory: Path = PICTURES, seed: int = 1) -> None:
+    """One picture per kind at its defaults (free white, blocked black, closed doors red, metres on the axes)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    directory.mkdir(parents=True, exist_ok=True)
+    for kind in ALL_KINDS:
+        if kind in ("office", "flat"):
+            plan = (office_layout if kind == "office" else flat_layout)(seed)
+            world, doors = plan.world, [d for d in plan.doors if not d.open]
+        else:
+            world, doors = make_world(f"{kind}:seed={seed}"), []
+        image = np.where(world.occupied, 0.0, 1.0)[..., None].repeat(3, axis=2)
+        for d in doors:
+            image[d.r0:d.r1, d.c0:d.c1] = (0.85, 0.1, 0.1)
+        width, height = world.size_m
+        scale = 7.0 / max(width, 1.6 * height)
+        fig, ax = plt.subplots(figsize=(width * scale + 0.6, height * scale + 0.6), dpi=90)
+        ax.imshow(image, origin="lower", extent=(0, width, 0, height), interpolation="nearest")
+        ax.set_title(world.spec + (" (closed doors red)" if doors else ""), fontsize=9)
+        ax.set_xlabel("x [m]", fontsize=8)
+        ax.set_ylabel("y [m]", fontsize=8)
+        ax.tick_params(labelsize=7)
+        fig.tight_layout()
+        fig.savefig(directory / f"{kind}.png")
+        plt.close(fig)
+
+
+if __name__ == "__main__":
+    write_world_pictures()
