@@ -42,7 +42,7 @@ $(VENV)/.msgs-stamp: $(VENV)/.deps-stamp $(MSG_SOURCES)
 	touch $@
 
 PACKAGE_SOURCES := setup.py setup.cfg package.xml $(wildcard config/*.yaml) $(wildcard config/*.json) $(wildcard launch/*.xml) \
-                   $(shell find mav_explore_ros mav_explore_mapper mav_explore_rl mav_explore_planning mav_explore_bag mav_explore_cli -name '*.py') \
+                   $(shell find mav_explore_ros mav_explore_mapper mav_explore_bag mav_explore_planning mav_explore_rl mav_explore_missions mav_explore_cli -name '*.py') \
                    $(wildcard mav_explore_rl/models/*.pt) $(wildcard mav_explore_rl/models/*.json)
 
 # Installed like colcon installs it: console scripts in .venv/bin, package.xml, config and the ament index marker
@@ -50,7 +50,7 @@ PACKAGE_SOURCES := setup.py setup.cfg package.xml $(wildcard config/*.yaml) $(wi
 $(VENV)/.package-stamp: $(VENV)/.msgs-stamp $(PACKAGE_SOURCES)
 	rm -rf build/lib  # setuptools builds here and would install modules since deleted from the sources
 	$(VPY) -m pip install --quiet --no-deps --no-build-isolation .
-	$(VPY) -c 'from mav_explore_planning.evaluation import warm_up; warm_up()'  # numba's kernels compiled once, here
+	$(VPY) -c 'from mav_explore_missions.evaluation import warm_up; warm_up()'  # numba's kernels compiled once, here
 	$(VPY) -c 'from mav_explore_rl.env import MavExploreEnv; MavExploreEnv(world="rooms:seed=0,width=12,height=8", \
 	    denoiser=None).reset(seed=0)'  # and the frontier shaping's
 	mkdir -p $(VENV)/lib/mav_explore

@@ -8,8 +8,8 @@ PACKAGE = "mav_explore"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(include=["mav_explore_ros*", "mav_explore_mapper*", "mav_explore_rl*", "mav_explore_planning*",
-                                    "mav_explore_bag*", "mav_explore_cli*"]),
+    packages=find_packages(include=["mav_explore_ros*", "mav_explore_mapper*", "mav_explore_bag*", "mav_explore_planning*",
+                                    "mav_explore_rl*", "mav_explore_missions*", "mav_explore_cli*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -30,7 +30,7 @@ setup(
             "env_node = mav_explore_rl.env_node:main",
             "trainer_node = mav_explore_rl.trainer_node:main",
             "policy_server_node = mav_explore_rl.policy_server_node:main",
-            "explore_node = mav_explore_planning.explore_node:main",
+            "explore_node = mav_explore_missions.explore_node:main",
             "recorder_node = mav_explore_bag.recorder_node:main",
             "replay_node = mav_explore_bag.replay_node:main",
             "viewer_node = mav_explore_bag.viewer_node:main",

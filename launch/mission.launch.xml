@@ -1,6 +1,6 @@
-<!-- An exploration mission: a mapper simulating a world, the policy server (the shipped DQN), and explore_node,
-     which serves missions as the `explore` action (or runs one at start with start_on_launch:=true, and the
-     launch ends with it). Any of the three ending ends the launch.
+<!-- An exploration mission: a mapper simulating a world, the policy server (the shipped DQN; with agent:=dqn only),
+     and explore_node, which serves missions as the `explore` action (or runs one at start with
+     start_on_launch:=true, and the launch ends with it). Any of them ending ends the launch.
        ros2 launch mav_explore mission.launch.xml world:=map:/path/to/map.yaml agent:=frontier
        mav-explore launch mission.launch.xml start_on_launch:=true            (this project's venv) -->
 <launch>
@@ -21,9 +21,12 @@
       <param name="seed" value="$(var seed)"/>
       <param name="map_period" value="$(var map_period)"/>
     </node>
-    <node pkg="mav_explore" exec="policy_server_node" on_exit="shutdown">
-      <param name="checkpoint" value="$(var checkpoint)"/>
-    </node>
+    <!-- Only the dqn agent asks the policy server: the other agents start no torch and no model. -->
+    <group if="$(equals $(var agent) dqn)">
+      <node pkg="mav_explore" exec="policy_server_node" on_exit="shutdown">
+        <param name="checkpoint" value="$(var checkpoint)"/>
+      </node>
+    </group>
     <node pkg="mav_explore" exec="explore_node" on_exit="shutdown">
       <param name="agent" value="$(var agent)"/>
       <param name="global_planner" value="$(var planner)"/>

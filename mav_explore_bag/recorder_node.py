@@ -15,15 +15,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from mav_explore_bag.definitions import UnknownMessageType, import_message_type
+from mav_explore_bag.interface import RECORDER_NODE
 from mav_explore_bag.qos import profiles_to_yaml, subscription_profile
 from mav_explore_bag.writer import COMPRESSION, BagWriteError, BagWriter
 from mav_explore_ros.runtime import StartupError, declare, spin_node
-
-
-def is_recording(node: Node, topics, recorder: str = "recorder_node") -> bool:
-    """Whether a recorder node has subscribed to every one of `topics` (a graph query, for waiting on)."""
-    return all(any(info.node_name == recorder for info in node.get_subscriptions_info_by_topic(topic))
-               for topic in topics)
 
 
 def default_output() -> str:
@@ -32,7 +27,7 @@ def default_output() -> str:
 
 class RecorderNode(Node):
     def __init__(self) -> None:
-        super().__init__("recorder_node")
+        super().__init__(RECORDER_NODE)
         output = declare(self, "output", "", "bag folder (default: a new time-stamped folder under bags/)")
         topics = declare(self, "topics", Parameter.Type.STRING_ARRAY, "topics to record; empty: every topic")
         max_bytes = declare(self, "max_bag_size", 0, "start a new file past this many bytes (0: never)", 0, 2**62)

@@ -12,6 +12,14 @@ import json
 from pathlib import Path
 
 import numpy as np
+from rclpy.serialization import deserialize_message
+
+from mav_explore_bag.definitions import import_message_type
+from mav_explore_bag.reader import BagReader, check
+from mav_explore_mapper.interface import MAP_TOPIC, STEP_RESULT_TOPIC
+from mav_explore_mapper.ros_messages import occupancy_from_grid_message
+from mav_explore_rl import reports
+from mav_explore_ros.names import absolute
 
 
 MAX_TRAJECTORY_PICTURES = 20  # a long recording's CSV has every episode; pictures are drawn for the last ones
@@ -32,7 +40,6 @@ def add_parser(commands) -> None:
 
 def info(args) -> int:
     """The contents; exit code 1 (and the damage named) when a file is damaged, whatever metadata.yaml says."""
-    from mav_explore_bag.reader import BagReader, check
     reader = BagReader(args.bag)
     topics = reader.topics()
     meta = reader.metadata or {}
@@ -57,7 +64,6 @@ def info(args) -> int:
 
 
 def doctor(args) -> int:
-    from mav_explore_bag.reader import check
     ok, report, summary = check(args.bag)
     print(json.dumps(summary, indent=2))
     for line in report:
@@ -67,14 +73,7 @@ def doctor(args) -> int:
 
 
 def export(args) -> int:
-    from rclpy.serialization import deserialize_message
 
-    from mav_explore_bag.definitions import import_message_type
-    from mav_explore_bag.reader import BagReader
-    from mav_explore_cli import plots
-    from mav_explore_mapper.interface import MAP_TOPIC, STEP_RESULT_TOPIC
-    from mav_explore_mapper.ros_messages import occupancy_from_grid_message
-    from mav_explore_ros.names import absolute
     result_topic, map_topic = absolute(args.namespace, STEP_RESULT_TOPIC), absolute(args.namespace, MAP_TOPIC)
     reader = BagReader(args.bag)
     output = args.output or (args.bag if args.bag.is_dir() else args.bag.parent) / "export"
@@ -103,27 +102,37 @@ def export(args) -> int:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    # One numbering everywhere: the mapper's episode id (env_node and the step results carry it too).
-    episodes = sorted({r["episode_id"] for r in rows})
+    # One numbering everywhere: the mapper's episode id (env_node and the step results carry it too). An episode
+    # with nothing after its reset's answer (step 0) was never explored: the mapper's start-up episode, a reset
+    # followed by another one. It stays in the CSV, but is no episode of the pictures.
+    recorded = sorted({r["episode_id"] for r in rows})
+    episodes = explored = sorted({r["episode_id"] for r in rows if r["step_id"] > 0})
     if args.episode is not None:
         if args.episode not in episodes:
-            print(f"export: no episode {args.episode} in '{args.bag}' (episodes: {episodes[0]}..{episodes[-1]})")
+            why = "has no steps after its reset" if args.episode in recorded else "is not"
+            print(f"export: episode {args.episode} {why} in '{args.bag}' (explored episodes: "
+                  f"{', '.join(map(str, episodes)) or 'none'})")
             return 1
         episodes = [args.episode]
+    if not episodes:
+        print(f"export: no episode of '{args.bag}' has a step after its reset (episodes {', '.join(map(str, recorded))}"
+              f" were only reset): nothing was explored; the step results are in {output / 'mission.csv'}")
+        return 1
     by_episode = {e: [r for r in rows if r["episode_id"] == e] for e in episodes}
-    plots.coverage_plot({f"episode {e}": np.array([r["coverage"] for r in by_episode[e]]) for e in episodes},
-                        output / "coverage.png", title=f"Coverage: {args.bag.name}")
+    reports.coverage_plot({f"episode {e}": np.array([r["coverage"] for r in by_episode[e]]) for e in episodes},
+                          output / "coverage.png", title=f"Coverage: {args.bag.name}")
     pictures = [output / "coverage.png"]
     if grid is not None:
         known, origin, resolution = occupancy_from_grid_message(grid)
         for e in episodes[-MAX_TRAJECTORY_PICTURES:]:
             path = output / f"trajectory_episode_{e}.png"
-            plots.trajectory_plot(None, known, origin, resolution,
-                                  np.array([(r["x"], r["y"]) for r in by_episode[e]]), path,
-                                  title=f"Trajectory of episode {e}: {args.bag.name} (the last map)")
+            reports.trajectory_plot(None, known, origin, resolution,
+                                    np.array([(r["x"], r["y"]) for r in by_episode[e]]), path,
+                                    title=f"Trajectory of episode {e}: {args.bag.name} (the last map)")
             pictures.append(path)
     for problem in reader.problems:
         print(f"problem: {problem}")
-    print(json.dumps({"rows": len(rows), "csv": str(output / "mission.csv"),
+    print(json.dumps({"rows": len(rows), "csv": str(output / "mission.csv"), "episodes": episodes,
+                      "not_explored": [e for e in recorded if e not in explored],
                       "pictures": [str(p) for p in pictures]}, indent=2))
     return 0

@@ -9,16 +9,30 @@ import os
 import platform
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from mav_explore_bag.reader import BagReader
+from mav_explore_cli.bench_planning import planning  # decisions and plans against map size
+from mav_explore_cli.bench_ros_learning import policy_ros, ros_training  # the learner's ROS graph
+from mav_explore_cli.processes import mapper_session
+from mav_explore_mapper.simulation import SimulatedMapper
+from mav_explore_mapper.worlds import make_world
+import mav_explore_rl  # noqa: F401  (registers MavExplore-v0 with Gymnasium)
+from mav_explore_rl.denoiser import DEFAULT_CHECKPOINT
+from mav_explore_rl.env import MavExploreEnv
+from mav_explore_rl.env_config import EnvConfig
+from mav_explore_rl.learner import DQNLearner
+from mav_explore_rl.replay import ReplayBuffer
+from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path
+
 
 def _time_core_steps(spec: str, steps: int, seed: int = 0, label: str = "") -> np.ndarray:
-    from mav_explore_mapper.simulation import SimulatedMapper
-    from mav_explore_mapper.worlds import make_world
     mapper = SimulatedMapper()
     mapper.reset(seed, make_world(spec))
     actions = np.random.default_rng(seed).integers(0, 4, size=steps + 200)
@@ -63,7 +77,6 @@ def mapper_scaling(steps: int) -> dict:
 
 def ros_lockstep(steps: int) -> dict:
     """action -> step_result round trips to a mapper_node in another process."""
-    from mav_explore_cli.processes import mapper_session
     with mapper_session("mav_explore_bench", Path("/tmp"), ["-p", "world:=primitives:seed=1"]) as (_, client):
         client.reset(seed=1)
         actions = np.random.default_rng(1).integers(0, 4, size=steps + 100)
@@ -95,8 +108,6 @@ def _env_steps_per_s(env, steps: int, label: str) -> float:
 
 def env_local(steps: int) -> dict:
     """One in-process environment with its preprocessing: threshold only, and with the shipped auto-encoder."""
-    from mav_explore_rl.denoiser import DEFAULT_CHECKPOINT
-    from mav_explore_rl.env import MavExploreEnv
     results = {}
     for key, denoiser, count in (("env_local_steps_per_s", None, steps),
                                  ("env_local_ae_steps_per_s", str(DEFAULT_CHECKPOINT), steps // 5)):
@@ -108,9 +119,6 @@ def env_local(steps: int) -> dict:
 
 def env_vector(steps: int) -> dict:
     """Gymnasium's AsyncVectorEnv (threshold only): total steps/s of two worker processes over one."""
-    import gymnasium as gym
-
-    import mav_explore_rl  # noqa: F401
     rates = {}
     for workers in (1, 2):
         vec = gym.make_vec("MavExplore-v0", num_envs=workers, vectorization_mode="async", denoiser=None)
@@ -135,10 +143,6 @@ MISSION_TOPICS = ("step_result", "esdf_submap", "new_voxels", "collision", "pose
 
 def recorder(steps: int) -> dict:
     """recorder_node taking the mapper's mission topics while the mapper runs lockstep at full speed."""
-    import tempfile
-
-    from mav_explore_bag.reader import BagReader
-    from mav_explore_cli.processes import mapper_session
     folder = Path(tempfile.mkdtemp(prefix="mav_explore_bench_"))
     topics = [f"/{t}" for t in MISSION_TOPICS]
     recorder_args = ["-p", f"output:={folder / 'bag'}", "-p", f"topics:=[{', '.join(topics)}]",
@@ -165,10 +169,6 @@ def recorder(steps: int) -> dict:
 def learner(steps: int) -> dict:
     """The DQN of the default preset on the default rules' frames (their path trail included): a batch-1 greedy
     decision on a whole stack, a batch-32 update, PER sampling as training samples, bytes per stored transition."""
-    from mav_explore_rl.env import EnvConfig
-    from mav_explore_rl.learner import DQNLearner
-    from mav_explore_rl.replay import ReplayBuffer
-    from mav_explore_rl.training import load_learner_config, preset_path
     rng = np.random.default_rng(0)
     rules, config = EnvConfig(), load_learner_config(preset_path("default"))
     frame_shape = (rules.frame_channels, 128, 128)
@@ -206,9 +206,6 @@ def learner(steps: int) -> dict:
 def training(steps: int) -> dict:
     """`mav-explore train --preset thesis` (train frequency 10, batch 32), learning included, 2 environments, with
     the chosen input (the two views) and the default rules (the shield)."""
-    import tempfile
-
-    from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path
     config = load_learner_config(preset_path("thesis"), buffer_size=max(10_000, steps), learning_starts=1_000,
                                  total_steps=steps + 1_000, centre=True)
     folder = Path(tempfile.mkdtemp(prefix="mav_explore_bench_train_"))
@@ -223,9 +220,6 @@ def training(steps: int) -> dict:
     return {"train_env_steps_per_s": summary["env_steps_per_s"],
             "train_updates_per_s": round((timed.learner.updates - updates) / summary["wall_s"], 1)}
 
-
-from mav_explore_cli.bench_planning import planning  # noqa: E402  (decisions and plans against map size)
-from mav_explore_cli.bench_ros_learning import policy_ros, ros_training  # noqa: E402  (the learner's ROS graph)
 
 BENCHMARKS = {"mapper_core": (mapper_core, 5000), "mapper_scaling": (mapper_scaling, 3000),
               "ros_lockstep": (ros_lockstep, 3000), "env_local": (env_local, 5000),

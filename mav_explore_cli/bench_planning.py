@@ -12,8 +12,12 @@ import numpy as np
 
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.known_map import KnownMap
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import make_world
+from mav_explore_planning.planners import BestPositionPlanner, FrontierPlanner
+from mav_explore_rl.checkpoints import DEFAULT_MODEL, load_policy
+from mav_explore_rl.policy_server import PolicyServer
 
 SIZES = {"50x50": (50, 50), "100x40": (100, 40), "400x400": (400, 400)}
 DENSITY = 100 / (100.0 * 40.0)  # objects per square metre of the default world
@@ -47,8 +51,6 @@ def _median_ms(function, repeats: int) -> tuple[float, float]:
 
 def planning(steps: int) -> dict:
     """DQN decision and frontier / best-position planning time on 50 x 50, 100 x 40 and 400 x 400 m maps."""
-    from mav_explore_planning.planners import BestPositionPlanner, FrontierPlanner, KnownMap
-    from mav_explore_rl.policy import DEFAULT_MODEL, PolicyServer, load_policy
     server = PolicyServer.serving(load_policy(DEFAULT_MODEL))
     clearance = MapperConfig().robot_radius
     out = {"dqn_decision_ms": {}, "frontier_planner_ms": {}, "best_position_planner_ms": {},

@@ -12,6 +12,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from mav_explore_cli.processes import NodeProcess
+from mav_explore_rl.checkpoints import weights_bytes
+from mav_explore_rl.env_config import EnvConfig
+from mav_explore_rl.interface import PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_QOS, TRANSITIONS_TOPIC, WEIGHTS_QOS, \
+    WEIGHTS_TOPIC
+from mav_explore_rl.learner import DQNLearner
+from mav_explore_rl.learner_config import LearnerConfig
+from mav_explore_rl.transitions import EPISODE_START
+
 TIMEOUT_S = 120.0
 RESEND_S = 2.0
 
@@ -58,11 +67,6 @@ def policy_ros(steps: int) -> dict:
     from mav_explore_msgs.msg import PolicyWeights
     from mav_explore_msgs.srv import GetAction
 
-    from mav_explore_cli.processes import NodeProcess
-    from mav_explore_rl.env import EnvConfig
-    from mav_explore_rl.learner import DQNLearner, LearnerConfig
-    from mav_explore_rl.policy import weights_bytes
-    from mav_explore_rl.trainer_node import WEIGHTS_QOS, WEIGHTS_TOPIC
     server = NodeProcess.ros2_run("policy_server_node", ["-p", "checkpoint:=none"],
                                   Path(tempfile.mkdtemp(prefix="mav_explore_bench_")))
     try:
@@ -112,10 +116,6 @@ def ros_training(steps: int) -> dict:
     `ros_train_updates_per_step` over the same span (1 / train_freq when nothing is lost)."""
     from mav_explore_msgs.msg import PolicyWeights, TrainerProgress, TransitionBatch
 
-    from mav_explore_cli.processes import NodeProcess
-    from mav_explore_rl.policy import EPISODE_START
-    from mav_explore_rl.trainer_node import (PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_QOS, TRANSITIONS_TOPIC,
-                                             WEIGHTS_QOS, WEIGHTS_TOPIC)
     folder = Path(tempfile.mkdtemp(prefix="mav_explore_bench_"))
     processes = []
     produced, learned = [], []  # (monotonic time, environment steps in the batch / trained so far)

@@ -2,21 +2,29 @@
 episodes under the training rules (mav_explore_rl.evaluation): per world kind, the mean final coverage with its
 95 % interval, collisions per 100 steps, and each policy's ratio to random. Writes the JSON and a bar chart.
 
-    mav-explore compare runs/new_s0 runs/demo_s0 --worlds 20 --spawns 2 --out docs/eval/learning.json
+    mav-explore compare runs/new_s0 runs/demo_s0 --worlds 20 --spawns 2 --out runs/compare.json
 
 A run folder gives its model.pt (ours) or model.zip (an --algo sb3-* run); a label is the folder's name, or
 LABEL=FOLDER. Each policy is evaluated under its own run's rules unless --rules is given.
 """
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import json
 from pathlib import Path
 
+from tqdm import tqdm
+
 from mav_explore_cli.train import env_change
+from mav_explore_rl import evaluation, reports
+from mav_explore_rl.checkpoints import load_checkpoint, load_policy
+from mav_explore_rl.env_config import ENV_PRESETS, GENERATED_KINDS, env_rules
+from mav_explore_rl.peers import load_peer, sb3_factory
+from mav_explore_rl.training import saved_run_config
 
 
 def add_parser(commands) -> None:
-    import argparse
     parser = commands.add_parser("compare", help="score trained policies against random and the frontier teacher",
                                  description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("runs", nargs="*", help="run folders of mav-explore train (LABEL=FOLDER to name one)")
@@ -42,11 +50,7 @@ def add_parser(commands) -> None:
 def _policy(folder: Path):
     """(factory, EnvConfig it was trained under or None when its folder does not say, the poses of the path trail
     its frames show) of a run folder."""
-    from mav_explore_rl import evaluation
-    from mav_explore_rl.policy import load_policy
-    from mav_explore_rl.training import load_checkpoint, saved_run_config
     if (folder / "model.zip").is_file():
-        from mav_explore_rl.peers import load_peer, sb3_factory
         model, rules = load_peer(folder)
         return sb3_factory(model), rules, rules.trail_steps
     policy = load_policy(folder / "model.pt")
@@ -58,9 +62,6 @@ def _policy(folder: Path):
 
 def rule_changes(rules) -> dict:
     """An EnvConfig as the preset it is, or the settings where it differs from every preset's nearest one."""
-    import dataclasses
-
-    from mav_explore_rl.env import ENV_PRESETS
     changes = {name: {k: v for k, v in dataclasses.asdict(rules).items() if getattr(preset, k) != v}
                for name, preset in ENV_PRESETS.items()}
     name = min(changes, key=lambda n: len(changes[n]))
@@ -68,13 +69,6 @@ def rule_changes(rules) -> dict:
 
 
 def run(args) -> int:
-    import dataclasses
-
-    from tqdm import tqdm
-
-    from mav_explore_cli import plots
-    from mav_explore_rl import evaluation
-    from mav_explore_rl.env import GENERATED_KINDS, env_rules
     if args.worlds < 1 or args.spawns < 1:
         print("mav-explore compare: --worlds and --spawns must be >= 1")
         return 2
@@ -104,7 +98,7 @@ def run(args) -> int:
     for label, (factory, rules) in policies.items():
         bar.set_postfix_str(label)
         results = evaluation.run_episodes(factory, episodes, rules, progress=bar.update)
-        report["policies"][label] = {"rules": rule_changes(rules), "summary": evaluation.summarise(results),
+        report["policies"][label] = {"rules": rule_changes(rules), "summary": reports.summarise(results),
                                      "final_coverage": [round(r["final_coverage"], 4) for r in results]}
     bar.close()
     if "random" in report["policies"]:
@@ -114,10 +108,10 @@ def run(args) -> int:
                                         for kind, block in entry["summary"].items() if random[kind]["mean"] > 0}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
-    picture = plots.interval_bars({label: entry["summary"] for label, entry in report["policies"].items()},
-                                  args.out.with_suffix(".png"),
-                                  title=f"Final coverage, {args.worlds} unseen worlds x {args.spawns} spawns per kind "
-                                        "(95 % intervals)")
+    picture = reports.interval_bars({label: entry["summary"] for label, entry in report["policies"].items()},
+                                    args.out.with_suffix(".png"),
+                                    title=f"Final coverage, {args.worlds} unseen worlds x {args.spawns} spawns per "
+                                          "kind (95 % intervals)")
     print(json.dumps({label: entry["summary"] for label, entry in report["policies"].items()}, indent=1))
     print(f"compare: {args.out}, {picture}")
     return 0

@@ -17,11 +17,29 @@ import time
 from pathlib import Path
 
 import numpy as np
+import rclpy
+from mav_explore_msgs.action import Explore
+from mav_explore_msgs.msg import StepResult
+from nav_msgs.msg import OccupancyGrid
+from rclpy.action import ActionClient
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+from rclpy.time import Time
+from std_srvs.srv import SetBool
 from tqdm import tqdm
 
-# The shared maps beside the checkout, as mav_explore_planning.evaluation.SHARED_MAPS finds them (not imported
-# here: the planning stack would slow every `mav-explore` command's start).
-DEFAULT_MAP = (Path.cwd().parent / "shared" / "maps").resolve() / "navigation_tutorials" / "willow-full.yaml"
+from mav_explore_bag.interface import is_recording
+from mav_explore_bag.reader import BagReader, check
+from mav_explore_cli import evaluate
+from mav_explore_cli.launch import Supervisor, launch_file_path, read_launch_file
+from mav_explore_mapper.interface import LOCKSTEP_QOS, MAP_QOS, MAP_TOPIC, STEP_RESULT_TOPIC
+from mav_explore_mapper.ros_messages import occupancy_from_grid_message
+from mav_explore_mapper.worlds import make_world
+from mav_explore_missions.evaluation import SHARED_MAPS
+from mav_explore_missions.interface import EXPLORE_ACTION, PAUSE_SERVICE
+from mav_explore_rl import reports
+
+DEFAULT_MAP = SHARED_MAPS / "navigation_tutorials" / "willow-full.yaml"
 
 
 def add_parser(commands) -> None:
@@ -40,7 +58,6 @@ def add_parser(commands) -> None:
 
 def mission_nodes(args, bag: Path, topics: tuple[str, ...]) -> list:
     """The recorder first, then the mission's nodes, as the package's launch files start them."""
-    from mav_explore_cli.launch import launch_file_path, read_launch_file
     recorder = read_launch_file(launch_file_path("record.launch.xml"),
                                 {"output": str(bag), "topics": f"[{', '.join(topics)}]"})
     mission = {"world": args.world, "seed": str(args.seed), "map_period": "0.5", "agent": args.agent,
@@ -51,25 +68,6 @@ def mission_nodes(args, bag: Path, topics: tuple[str, ...]) -> list:
 
 
 def run(args) -> int:
-    import rclpy
-    from mav_explore_msgs.action import Explore
-    from mav_explore_msgs.msg import StepResult
-    from nav_msgs.msg import OccupancyGrid
-    from rclpy.action import ActionClient
-    from rclpy.node import Node
-    from rclpy.serialization import deserialize_message
-    from rclpy.time import Time
-    from std_srvs.srv import SetBool
-
-    from mav_explore_bag.reader import BagReader, check
-    from mav_explore_bag.recorder_node import is_recording
-    from mav_explore_cli import evaluate, plots
-    from mav_explore_cli.launch import Supervisor
-    from mav_explore_mapper.interface import LOCKSTEP_QOS, MAP_QOS, MAP_TOPIC, STEP_RESULT_TOPIC
-    from mav_explore_mapper.ros_messages import occupancy_from_grid_message
-    from mav_explore_mapper.worlds import make_world
-    from mav_explore_planning.explore_node import EXPLORE_ACTION, PAUSE_SERVICE
-
     args.output.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     label = evaluate.label(args.agent, args.global_planner)
@@ -154,10 +152,10 @@ def run(args) -> int:
         print(f"demo: the bag has {len(results) - 1} steps, the mission {mission.steps}: the planner's steps are not "
               f"coloured")
         segments = []
-    plots.coverage_plot({label: coverage}, args.output / "coverage.png",
-                        title=f"Coverage over ROS: {args.world.split('/')[-1]}")
-    plots.trajectory_plot(make_world(args.world), known, origin, resolution, poses, args.output / "trajectory.png",
-                          title=f"{label}: {len(results) - 1} steps, coverage {coverage[-1]:.2f}", segments=segments)
+    reports.coverage_plot({label: coverage}, args.output / "coverage.png",
+                          title=f"Coverage over ROS: {args.world.split('/')[-1]}")
+    reports.trajectory_plot(make_world(args.world), known, origin, resolution, poses, args.output / "trajectory.png",
+                            title=f"{label}: {len(results) - 1} steps, coverage {coverage[-1]:.2f}", segments=segments)
     healthy, report, contents = check(bag)
     reached = np.nonzero(coverage >= 0.9)[0]
     summary = {"world": args.world, "agent": label, "steps": len(results) - 1, "mission": mission.end_reason,

@@ -25,7 +25,15 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
+
+from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.worlds import WorldSpecError
+from mav_explore_missions import evaluation
+from mav_explore_missions.mission import MissionConfig
+from mav_explore_rl import reports
+from mav_explore_rl.checkpoints import DEFAULT_MODEL, PolicyError, load_policy
 
 
 def add_parser(commands) -> None:
@@ -57,7 +65,6 @@ def add_parser(commands) -> None:
 
 
 def per_world(args) -> int:
-    from mav_explore_planning import evaluation
     runs = []
     for path in (args.agent, args.random, args.baseline):
         try:
@@ -86,16 +93,11 @@ def label(agent: str, planner: str, model: str | None = None) -> str:
 
 
 def run(args) -> int:
-    from mav_explore_mapper.config import MapperConfig
-    from mav_explore_mapper.worlds import WorldSpecError
-    from mav_explore_planning import evaluation
-    from mav_explore_planning.mission import MissionConfig
     if args.episodes < 1 or args.max_steps < 1:
         print("mav-explore evaluate: --episodes and --max-steps must be >= 1")
         return 2
     model = policy = None
     if args.agent == "dqn":
-        from mav_explore_rl.policy import DEFAULT_MODEL, PolicyError, load_policy
         model = args.model or DEFAULT_MODEL
         try:
             policy = load_policy(model)  # once: a model that cannot serve fails before any episode, naming it
@@ -145,9 +147,6 @@ def _file(name: str) -> str:
 def draw(folder: Path, result: dict, worlds: dict, paths: list) -> None:
     """Coverage curves of every agent evaluated into `folder` so far (curves.json keeps them), and one
     trajectory per episode of this run over its final known map."""
-    import numpy as np
-
-    from mav_explore_cli import plots
     folder.mkdir(parents=True, exist_ok=True)
     store = folder / "curves.json"
     curves = json.loads(store.read_text()) if store.exists() else {}
@@ -156,11 +155,11 @@ def draw(folder: Path, result: dict, worlds: dict, paths: list) -> None:
         curves.setdefault(world_name(entry["world"]), {})[f"{name} (seed {entry['seed']})"] = entry["coverage"]
     store.write_text(json.dumps(curves) + "\n")
     for world, lines in curves.items():
-        plots.coverage_plot({k: np.array(v) for k, v in sorted(lines.items())}, folder / f"coverage_{_file(world)}.png",
-                            title=f"Coverage on {world}")
+        reports.coverage_plot({k: np.array(v) for k, v in sorted(lines.items())},
+                              folder / f"coverage_{_file(world)}.png", title=f"Coverage on {world}")
     for entry, (path, known) in zip(result["episodes"], paths):
         file = _file(f"{world_name(entry['world'])}_{name}_{entry['seed']}")
-        plots.trajectory_plot(worlds[entry["world"]], known.grid, known.origin, known.resolution, np.array(path),
-                              folder / f"trajectory_{file}.png", segments=entry["planned_segments"],
-                              title=f"{name} on {world_name(entry['world'])}: coverage {entry['final_coverage']:.2f} "
-                                    f"after {entry['steps']} steps ({entry['end_reason']})")
+        reports.trajectory_plot(worlds[entry["world"]], known.grid, known.origin, known.resolution, np.array(path),
+                                folder / f"trajectory_{file}.png", segments=entry["planned_segments"],
+                                title=f"{name} on {world_name(entry['world'])}: coverage {entry['final_coverage']:.2f} "
+                                      f"after {entry['steps']} steps ({entry['end_reason']})")

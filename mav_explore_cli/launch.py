@@ -11,7 +11,7 @@ Only this subset of the launch XML is read, anything else is refused by name bef
 <launch>; <arg name default description> with <choice value>; <let name value>; <group if> (scoped, as in ROS);
 <push-ros-namespace namespace>; <node pkg exec name namespace on_exit="shutdown"> with <param name value>,
 <param from="FILE.yaml"> and <remap from to>; substitutions $(var NAME), $(find-pkg-share PKG) and
-$(eval 'A OP B') comparing two integers (==, !=, <, <=, >, >=).
+$(eval 'A OP B') comparing two integers (==, !=, <, <=, >, >=), $(equals A B) (true when the two are the same text).
 """
 from __future__ import annotations
 
@@ -27,6 +27,10 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
+
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+from mav_explore_cli.processes import NodeProcess, ros2_run_path, stop_all
 
 PACKAGE = "mav_explore"
 STOP_GRACE_S = 2.0  # the nodes exit within 2 s of a signal under load (their own drain included)
@@ -49,7 +53,7 @@ CHILDREN = {
     "arg": {"choice"},
     "node": {"param", "remap"},
 }
-SUBSTITUTIONS = ("var", "find-pkg-share", "eval")
+SUBSTITUTIONS = ("var", "find-pkg-share", "eval", "equals")
 COMPARISON = re.compile(r"\s*(-?\d+)\s*(==|!=|<=|>=|<|>)\s*(-?\d+)\s*")
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]*")
 
@@ -107,7 +111,6 @@ def launch_file_path(name: str) -> Path:
     path = Path(name)
     if path.exists() or path.parent != Path("."):
         return path
-    from ament_index_python.packages import get_package_share_directory
     return Path(get_package_share_directory(PACKAGE)) / "launch" / name
 
 
@@ -202,7 +205,6 @@ class _Reading:
         return value in ("true", "1")
 
     def node(self, element: ET.Element, variables: dict[str, str], namespace: str | None) -> LaunchNode:
-        from mav_explore_cli.processes import ros2_run_path
 
         package, executable = self.expand(element, "pkg", variables), self.expand(element, "exec", variables)
         try:
@@ -288,6 +290,10 @@ def _substitution(text: str, i: int, variables: dict[str, str], where: str) -> t
         else:
             argument, i = _expand(text, i, variables, where, stops=" \t\n)")
         arguments.append(argument)
+    if kind == "equals":  # as ros2 launch's EqualsSubstitution: 'true' or 'false'
+        if len(arguments) != 2:
+            raise LaunchError(f"{where}: $(equals) takes two arguments, got {len(arguments)} in '{text}'")
+        return str(arguments[0] == arguments[1]).lower(), i + 1
     if len(arguments) != 1:
         raise LaunchError(f"{where}: $({kind}) takes one argument, got {len(arguments)} in '{text}'")
     return _apply(kind, arguments[0], variables, where), i + 1
@@ -300,7 +306,6 @@ def _apply(kind: str, argument: str, variables: dict[str, str], where: str) -> s
                               f"{', '.join(sorted(variables)) or 'none'})")
         return variables[argument]
     if kind == "find-pkg-share":
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
         try:
             return get_package_share_directory(argument)
         except PackageNotFoundError as exc:
@@ -336,7 +341,6 @@ class Supervisor:
                 self.echo(line)
 
     def start(self) -> "Supervisor":
-        from mav_explore_cli.processes import NodeProcess
         for node in self.nodes:
             prefix = f"[{node.label}] "
             echo = None if self.echo is None else (lambda line, prefix=prefix: self.say(prefix + line))
@@ -367,7 +371,6 @@ class Supervisor:
 
     def stop(self) -> int:
         """Stop the nodes still running (SIGINT, SIGKILL after `grace` s); the first failure's exit code."""
-        from mav_explore_cli.processes import stop_all
         self.watch()
         running = [(node, process) for node, process in zip(self.nodes, self.processes)
                    if node.label not in self.exit_codes]

@@ -5,15 +5,16 @@ import argparse
 import importlib
 import sys
 
+from mav_explore_ros.runtime import use_own_prefix
+
 # Each subcommand and the module that defines it. Only the module of the command given is imported (some pull
 # in torch, numba or rclpy, seconds on a loaded machine); `mav-explore --help` imports them all.
 COMMAND_MODULES = {"bag": "bag", "bench": "bench", "compare": "compare", "demo": "demo", "evaluate": "evaluate",
                    "per-world": "evaluate", "launch": "launch", "ros": "ros", "train": "train",
-                   "learning-curve": "train", "train-autoencoder": "train_autoencoder"}
+                   "learning-curve": "train", "results": "results", "train-autoencoder": "train_autoencoder"}
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mav_explore_ros.runtime import use_own_prefix
     use_own_prefix()
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog="mav-explore", description=__doc__)

@@ -11,6 +11,12 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable
 
+import rclpy
+from rclpy.node import Node
+
+from mav_explore_bag.interface import is_recording
+from mav_explore_mapper.client import MapperClient
+
 PACKAGE = "mav_explore"
 
 
@@ -111,11 +117,6 @@ def mapper_session(name: str, log_dir: Path, mapper_args: list[str], recorder_ar
     processes of their own, and this process's rclpy node `name` with a MapperClient of that mapper, ready (and
     the recorder subscribed to `recorded_topics`). Yields (node, client); the processes are stopped by PID and
     rclpy shut down whatever happens."""
-    import rclpy
-    from rclpy.node import Node
-
-    from mav_explore_bag.recorder_node import is_recording
-    from mav_explore_mapper.client import MapperClient
     started = []
     try:
         if recorder_args is not None:

@@ -1,10 +1,10 @@
 """`mav-explore ros ...`: the ros2 commands that the venv lacks (the `ros2` CLI is not on PyPI), as thin rclpy
 clients with the ros2 CLI's argument order, so that a ROS user's habits carry over:
 
-  topic list [-t] | echo NAME [TYPE] [--once] [--field a.b] | hz NAME [--window N] | info NAME [-v]
-  node list
+  topic list [-t] [--include-hidden-topics] | echo NAME [TYPE] [--once] [--field a.b] | hz NAME [--window N] | info NAME [-v]
+  node list [-a]
   param list [NODE] | get NODE NAME | set NODE NAME VALUE
-  service list | call NAME TYPE [VALUES]
+  service list [--include-hidden-services] | call NAME TYPE [VALUES]
   action list | send_goal (or send-goal) NAME TYPE [GOAL]     feedback printed; Ctrl-C cancels the goal
 
 Values are YAML ("{max_steps: 100}"). A name that is not on the graph is refused with the names that are (exit
@@ -22,7 +22,19 @@ import sys
 import time
 from contextlib import contextmanager
 
+import rclpy
 import yaml
+from action_msgs.msg import GoalStatus
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType
+from rclpy.action import ActionClient, get_action_names_and_types
+from rclpy.node import Node
+from rclpy.parameter import get_parameter_value, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.signals import SignalHandlerOptions
+
+from mav_explore_bag.definitions import import_message_type
+from mav_explore_bag.qos import subscription_profile
 
 # A new process discovers the other participants one by one: the three nodes of mission.launch.xml took up to
 # 3.6 s on the loaded 2-core VM (5 of 8 tries over 2 s, so 2 s listed some of them only).
@@ -81,7 +93,6 @@ def _coerce(field_type: str, value, where: str):
     """A YAML value as the field's Python type (YAML's 1 for a float field is 1.0, as ros2 takes it)."""
     element = _element_type(field_type)
     if "/" in element:
-        from mav_explore_bag.definitions import import_message_type
         message_class = import_message_type(element)
         if element != field_type:
             return [fill(message_class(), item, f"{where}[{i}]") for i, item in enumerate(value)]
@@ -167,9 +178,6 @@ def rate_report(arrivals: list[float]) -> str | None:
 def graph_node():
     """A hidden rclpy node of this process's own; Ctrl-C stays a KeyboardInterrupt (so a goal can still be
     cancelled after it), and everything is shut down whatever happens."""
-    import rclpy
-    from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
     os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = Node(f"_mav_explore_ros_{os.getpid()}")  # a leading underscore hides it, as ros2's own node is
@@ -182,7 +190,6 @@ def graph_node():
 
 def spin_until(node, condition, seconds: float | None):
     """Spin until `condition()` is truthy (returned) or `seconds` passed (None returned; None: no limit)."""
-    import rclpy
     deadline = None if seconds is None else time.monotonic() + seconds
     while True:
         value = condition()
@@ -191,9 +198,15 @@ def spin_until(node, condition, seconds: float | None):
         rclpy.spin_once(node, timeout_sec=0.05)
 
 
-def node_names(node) -> list[str]:
+def hidden(name: str) -> bool:
+    """A name ros2 hides unless asked: one with a part that starts with '_' (an action's /_action/ topics and
+    services, a hidden node's own)."""
+    return any(part.startswith("_") for part in name.split("/"))
+
+
+def node_names(node, include_hidden: bool = False) -> list[str]:
     return sorted({(ns.rstrip("/") + "/" + name) for name, ns in node.get_node_names_and_namespaces()
-                   if not name.startswith("_")})
+                   if include_hidden or not hidden(name)})
 
 
 def topic_types(node) -> dict[str, list[str]]:
@@ -201,20 +214,27 @@ def topic_types(node) -> dict[str, list[str]]:
 
 
 def service_types(node) -> dict[str, list[str]]:
-    return {name: types for name, types in node.get_service_names_and_types()
-            if name.rsplit("/", 1)[-1] not in PARAMETER_SERVICES and "/_action/" not in name}
+    """Every service on the graph, the parameter services and hidden ones (an action's) included."""
+    return dict(node.get_service_names_and_types())
+
+
+def called_services(node) -> dict[str, list[str]]:
+    """The services a user calls by hand: those a refused name is answered with (no node's parameter services,
+    no hidden ones)."""
+    return {name: types for name, types in service_types(node).items()
+            if name.rsplit("/", 1)[-1] not in PARAMETER_SERVICES and not hidden(name)}
 
 
 def action_types(node) -> dict[str, list[str]]:
-    from rclpy.action import get_action_names_and_types
     return dict(get_action_names_and_types(node))
 
 
-def look_up(node, kind: str, name: str, listing, timeout: float):
-    """The graph's entry for `name` (waiting up to `timeout` s for it to appear), or NotOnGraph."""
+def look_up(node, kind: str, name: str, listing, timeout: float, shown=None):
+    """The graph's entry for `name` (waiting up to `timeout` s for it to appear), or NotOnGraph listing what
+    `shown` (default: `listing`) gives."""
     found = spin_until(node, lambda: listing(node).get(name), timeout)
     if found is None:
-        raise NotOnGraph(kind, name, listing(node))
+        raise NotOnGraph(kind, name, (shown or listing)(node))
     return found
 
 
@@ -238,13 +258,13 @@ def check_type(kind: str, name: str, given: str | None, on_graph: list[str]) -> 
 def topic_list(args, node) -> int:
     spin_until(node, lambda: False, args.spin_time)
     for name, types in sorted(topic_types(node).items()):
+        if hidden(name) and not args.include_hidden_topics:
+            continue
         print(f"{name} [{', '.join(types)}]" if args.show_types else name)
     return 0
 
 
 def topic_echo(args, node) -> int:
-    from mav_explore_bag.definitions import import_message_type
-    from mav_explore_bag.qos import subscription_profile
     name = absolute(args.topic_name)
     type_name = check_type("topic", name, args.message_type,
                            look_up(node, "topic", name, topic_types, args.timeout))
@@ -267,22 +287,26 @@ def topic_echo(args, node) -> int:
 
 
 def topic_hz(args, node) -> int:
-    from mav_explore_bag.definitions import import_message_type
-    from mav_explore_bag.qos import subscription_profile
     name = absolute(args.topic_name)
     message_class = import_message_type(look_up(node, "topic", name, topic_types, args.timeout)[0])
     arrivals: list[float] = []
+    received = [0, 0]  # messages received in all, and when the last rate was printed
 
     def on_message(_data) -> None:
         arrivals.append(time.monotonic())
         del arrivals[:-args.window]
+        received[0] += 1
 
     node.create_subscription(message_class, name, on_message,
                              subscription_profile(offered_qos(node, name, args.timeout), 10), raw=True)
     try:
         while True:
             spin_until(node, lambda: False, 1.0)
-            print(rate_report(arrivals) or "no new messages", flush=True)
+            # A rate is printed only when messages came since the last one: a topic gone quiet is said to be so,
+            # not shown at the rate it had (ros2 topic hz prints no rate either then).
+            report = rate_report(arrivals) if received[0] != received[1] else None
+            received[1] = received[0]
+            print(report or "no new messages", flush=True)
     except KeyboardInterrupt:
         return 0
 
@@ -311,18 +335,21 @@ def topic_info(args, node) -> int:
     return 0
 
 
-def name_list(listing):
+def name_list(listing, include_hidden: str | None = None):
     """The `list` verb of nodes, services or actions: the names `listing(node)` gives once the graph was looked
-    at for --spin-time seconds, sorted, one a line."""
+    at for --spin-time seconds, sorted, one a line; hidden names only where the argument `include_hidden` is
+    given (as ros2's lists do)."""
     def run(args, node) -> int:
         spin_until(node, lambda: False, args.spin_time)
-        print("\n".join(sorted(listing(node))))
+        names = listing(node)
+        if include_hidden is not None and not getattr(args, include_hidden):
+            names = [n for n in names if not hidden(n)]
+        print("\n".join(sorted(names)))
         return 0
     return run
 
 
 def _parameter_client(node, node_name: str, timeout: float):
-    from rclpy.parameter_client import AsyncParameterClient
     name = absolute(node_name)
     if spin_until(node, lambda: name in node_names(node), timeout) is None:
         raise NotOnGraph("node", name, node_names(node))
@@ -366,8 +393,6 @@ def param_list(args, node) -> int:
 
 
 def param_get(args, node) -> int:
-    from rcl_interfaces.msg import ParameterType
-    from rclpy.parameter import parameter_value_to_python
     name, client = _parameter_client(node, args.node_name, args.timeout)
     values = _parameter_answer(node, lambda: client.get_parameters([args.parameter_name])).values
     if not values or values[0].type == ParameterType.PARAMETER_NOT_SET:  # none for an undeclared parameter
@@ -381,8 +406,6 @@ def param_get(args, node) -> int:
 
 
 def param_set(args, node) -> int:
-    from rcl_interfaces.msg import Parameter as ParameterMsg
-    from rclpy.parameter import get_parameter_value
     name, client = _parameter_client(node, args.node_name, args.timeout)
     if args.parameter_name not in _parameter_names(node, client):
         raise NotOnGraph("parameter", args.parameter_name, _parameter_names(node, client), owner=name)
@@ -398,7 +421,7 @@ def param_set(args, node) -> int:
 def service_call(args, node) -> int:
     name = absolute(args.service_name)
     type_name = check_type("service", name, args.service_type,
-                           look_up(node, "service", name, service_types, args.timeout))
+                           look_up(node, "service", name, service_types, args.timeout, shown=called_services))
     service = interface_class(type_name, "srv")
     request = fill(service.Request(), parse_values(args.values))
     client = node.create_client(service, name)
@@ -410,8 +433,6 @@ def service_call(args, node) -> int:
 
 
 def action_send_goal(args, node) -> int:
-    from action_msgs.msg import GoalStatus
-    from rclpy.action import ActionClient
     name = absolute(args.action_name)
     type_name = check_type("action", name, args.action_type,
                            look_up(node, "action", name, action_types, args.timeout))
@@ -466,6 +487,8 @@ def add_parser(commands) -> None:
     topic = groups.add_parser("topic", help="topics").add_subparsers(dest="verb", required=True)
     sub = verb(topic, "list", topic_list, "the topics on the graph")
     sub.add_argument("-t", "--show-types", action="store_true", help="with their types")
+    sub.add_argument("--include-hidden-topics", action="store_true",
+                     help="hidden topics too (a part of the name starts with '_', an action's /_action/ topics)")
     sub = verb(topic, "echo", topic_echo, "print a topic's messages (YAML, '---' between them)")
     sub.add_argument("topic_name")
     sub.add_argument("message_type", nargs="?", help="checked against the graph's")
@@ -480,7 +503,9 @@ def add_parser(commands) -> None:
     sub.add_argument("-v", "--verbose", action="store_true", help="each endpoint's node and QoS")
 
     node = groups.add_parser("node", help="nodes").add_subparsers(dest="verb", required=True)
-    verb(node, "list", name_list(node_names), "the nodes on the graph")
+    sub = verb(node, "list", name_list(lambda n: node_names(n, include_hidden=True), "all"),
+               "the nodes on the graph")
+    sub.add_argument("-a", "--all", action="store_true", help="hidden nodes too (a name that starts with '_')")
 
     param = groups.add_parser("param", help="parameters").add_subparsers(dest="verb", required=True)
     sub = verb(param, "list", param_list, "the parameters of a node (or of every node)")
@@ -494,7 +519,10 @@ def add_parser(commands) -> None:
     sub.add_argument("value")
 
     service = groups.add_parser("service", help="services").add_subparsers(dest="verb", required=True)
-    verb(service, "list", name_list(service_types), "the services on the graph (without the parameter services)")
+    sub = verb(service, "list", name_list(service_types, "include_hidden_services"),
+               "the services on the graph (each node's parameter services included, as ros2 lists them)")
+    sub.add_argument("--include-hidden-services", action="store_true",
+                     help="hidden services too (a part of the name starts with '_', an action's /_action/ ones)")
     sub = verb(service, "call", service_call, "call a service once and print the response")
     sub.add_argument("service_name")
     sub.add_argument("service_type")

@@ -16,6 +16,14 @@ import json
 import shutil
 from pathlib import Path
 
+from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.worlds import WorldSpecError, make_world
+from mav_explore_rl import evaluation, reports
+from mav_explore_rl.checkpoints import load_checkpoint
+from mav_explore_rl.env_config import MIXTURES, parse_env_change
+from mav_explore_rl.peers import train_peer
+from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path, saved_run_config
+
 # What a run writes into its folder (training.Trainer; learning-curve's picture by default): --overwrite removes
 # these, and only in a folder that holds one of the RUN_MARKERS (pictures alone do not make a folder a run's).
 RUN_OUTPUTS = ("checkpoint.pt", "model.pt", "best_model.pt", "model.zip", "evaluations.json", "eval_coverage.png",
@@ -42,7 +50,6 @@ def whole_number(low: int):
 
 def env_change(text: str):
     """argparse type of --env: (field, typed value), or argparse's error naming the fields."""
-    from mav_explore_rl.env import parse_env_change
     try:
         return parse_env_change(text)
     except ValueError as exc:
@@ -113,9 +120,6 @@ def add_parser(commands) -> None:
 def learning_curve(args) -> int:
     """Each run's greedy evaluations (mean and 95 % interval) against environment steps, and random's and the
     frontier teacher's levels on the same evaluation episodes, under the first run's rules."""
-    from mav_explore_cli import plots
-    from mav_explore_rl import evaluation
-    from mav_explore_rl.training import load_checkpoint, saved_run_config
     runs = {}
     for folder in args.runs:
         path = folder / "evaluations.json"
@@ -135,7 +139,7 @@ def learning_curve(args) -> int:
     episodes = evaluation.eval_episodes(evaluation.kinds_of(first.world), first.eval_worlds or 20, first.eval_spawns)
     levels = {}
     for label, factory in (("random", evaluation.random_factory()), ("frontier teacher", evaluation.frontier_factory())):
-        summary = evaluation.summarise(evaluation.run_episodes(factory, episodes, first.env_config))
+        summary = reports.summarise(evaluation.run_episodes(factory, episodes, first.env_config))
         levels[f"{label} ({summary['all']['mean']:.3f})"] = summary["all"]["mean"]
 
     def band(entries):
@@ -145,8 +149,8 @@ def learning_curve(args) -> int:
                 [b["low"] for b in blocks], [b["high"] for b in blocks])
     out = args.out or args.runs[0] / "learning_curve.png"
     out.parent.mkdir(parents=True, exist_ok=True)
-    plots.learning_curve_bands({name: band(ev) for name, ev in runs.items()}, levels, out,
-                               title=f"Greedy coverage at the episode's end on {len(episodes)} unseen episodes")
+    reports.learning_curve_bands({name: band(ev) for name, ev in runs.items()}, levels, out,
+                                 title=f"Greedy coverage at the episode's end on {len(episodes)} unseen episodes")
     print(json.dumps({"levels": levels, "runs": {name: ev[-1].get("summary", ev[-1]) for name, ev in runs.items()},
                       "picture": str(out)}, indent=2))
     return 0
@@ -154,9 +158,6 @@ def learning_curve(args) -> int:
 
 def check_world(world: str) -> None:
     """WorldSpecError for a --world the environments would refuse at their first reset, after the start."""
-    from mav_explore_mapper.config import MapperConfig
-    from mav_explore_mapper.worlds import make_world
-    from mav_explore_rl.env import MIXTURES
     for spec in MIXTURES.get(world, (world,)):
         make_world(spec, MapperConfig().resolution)
 
@@ -189,8 +190,6 @@ def clear_run(out: Path) -> None:
 
 def run(args) -> int:
     """Everything is checked (options, settings, worlds, the run folder) and built before a file is written."""
-    from mav_explore_mapper.worlds import WorldSpecError
-    from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path
     try:
         learner_config = load_learner_config(args.config or preset_path(args.preset),
                                              observation=args.observation, buffer_size=args.buffer_size,
@@ -213,7 +212,6 @@ def run(args) -> int:
                 raise ValueError(f"--algo {args.algo} takes none of --resume, --demo-steps and --validation-worlds")
             if args.overwrite:
                 clear_run(args.out)
-            from mav_explore_rl.peers import train_peer
             print(json.dumps(train_peer(args.algo, run_config, args.out), indent=2))
             return 0
         trainer = Trainer(learner_config, run_config, args.resume or args.out, resume=args.resume)

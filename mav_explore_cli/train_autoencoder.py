@@ -8,9 +8,10 @@ import dataclasses
 import json
 from pathlib import Path
 
+from mav_explore_rl.autoencoder_training import TrainingConfig, reevaluate, train, write_pictures
+
 
 def add_parser(commands) -> None:
-    from mav_explore_rl.autoencoder_training import TrainingConfig
     parser = commands.add_parser("train-autoencoder", help="train the denoising auto-encoder", description=__doc__)
     for field in dataclasses.fields(TrainingConfig):
         parser.add_argument(f"--{field.name.replace('_', '-')}", type=type(field.default), default=field.default)
@@ -25,7 +26,6 @@ def add_parser(commands) -> None:
 
 
 def run(args) -> int:
-    from mav_explore_rl.autoencoder_training import TrainingConfig, reevaluate, train, write_pictures
     config = TrainingConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TrainingConfig)})
     result = reevaluate(args.reevaluate, config.held_out) if args.reevaluate else train(config, args.output)
     examples = result.pop("examples")

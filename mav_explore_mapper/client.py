@@ -2,6 +2,7 @@
 every wait is on the graph or on messages, with a deadline and an error naming what did not answer."""
 from __future__ import annotations
 
+import secrets
 import time
 
 import rclpy
@@ -65,12 +66,15 @@ class MapperClient:
 
     def reset(self, seed: int = -1, world: str = "", timeout: float | None = None) -> ResetEpisode.Response:
         """Call the reset service. A request that went to a mapper that has since died (DDS may still list it)
-        is never answered, so an unanswered request is sent again every RESEND_S until the deadline."""
+        is never answered, so an unanswered request is sent again every RESEND_S until the deadline. Every send
+        carries this reset's own request id: a mapper that was only slow (building its world) answers the copies
+        as it answered the first, so one call starts one episode (with seed -1, the seed the node picked once).
+        The response's `seed`, `world` and `initial` (episode_id, spawn pose) say what is flown."""
         timeout = self.timeout if timeout is None else timeout
         deadline = time.monotonic() + timeout
         if not self._reset_client.service_is_ready():
             self.wait_ready(timeout)
-        request = ResetEpisode.Request(seed=int(seed), world=world)
+        request = ResetEpisode.Request(seed=int(seed), world=world, request_id=secrets.randbits(63) + 1)
         while True:
             future = self._reset_client.call_async(request)
             try:

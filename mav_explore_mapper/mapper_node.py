@@ -38,6 +38,9 @@ from mav_explore_ros.runtime import StartupError, declare, spin_node
 # MemoryError is for a machine that has less memory than the limit assumes).
 WORLD_ERRORS = (WorldSpecError, ValueError, MemoryError)
 WAITING_SCANS = 50  # scans held until the odometry reaches their stamps (a second of a 50 Hz laser)
+# Answers to resets with a request id, kept so that a request sent again (its client had no answer in time: the
+# node was building a world) gets the same answer and starts no second episode; several clients may interleave.
+RESET_ANSWERS_KEPT = 32
 
 
 def build_world(spec: str, resolution: float) -> World:
@@ -88,6 +91,7 @@ class MapperNode(Node):
         self.create_service(ResetEpisode, names.RESET_SERVICE, self._on_reset)
         self._map_timer = self.create_timer(map_period, self._publish_map)
         self._map_dirty = False
+        self._reset_answers: collections.OrderedDict[int, ResetEpisode.Response] = collections.OrderedDict()
 
         if simulated:
             self.mapper = SimulatedMapper(config, first_seed=seed)
@@ -135,6 +139,18 @@ class MapperNode(Node):
 
     # --------------------------------------------------------------------------------------------------- episodes
     def _on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
+        """A reset; one whose request id was answered before gets that answer again, and nothing changes."""
+        if request.request_id and request.request_id in self._reset_answers:
+            self.get_logger().debug(f"reset request {request.request_id} sent again: answered as before")
+            return self._reset_answers[request.request_id]
+        response = self._reset(request, response)
+        if request.request_id:
+            self._reset_answers[request.request_id] = response
+            while len(self._reset_answers) > RESET_ANSWERS_KEPT:
+                self._reset_answers.popitem(last=False)
+        return response
+
+    def _reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
         if self.mode == "live":
             response.success, response.message = False, "reset is not available in live mode"
             return response
@@ -155,6 +171,7 @@ class MapperNode(Node):
             return response
         response.initial = self._publish(output)
         response.success = True
+        response.seed, response.world = int(self.mapper.seed), self.world_spec
         response.message = f"episode {self.mapper.episode_id}, seed {self.mapper.seed}, world '{self.world_spec}'"
         return response
 

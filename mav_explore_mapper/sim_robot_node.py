@@ -19,6 +19,7 @@ from std_msgs.msg import Header
 from mav_explore_mapper import interface as names
 from mav_explore_mapper import raycast
 from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.ground_truth import GroundTruth
 from mav_explore_mapper.interface import LOCKSTEP_QOS
 from mav_explore_mapper.ros_messages import pose_message, yaw_of
 from mav_explore_mapper.simulation import PATH_SAMPLES_PER_M
@@ -41,7 +42,6 @@ class SimRobotNode(Node):
             self.world = make_world(spec, config.resolution)
         except (WorldSpecError, ValueError, OSError) as exc:
             raise StartupError(f"parameter 'world': {exc}") from exc
-        from mav_explore_mapper.ground_truth import GroundTruth
         self.truth = GroundTruth(self.world, config)
         self.needed = config.robot_radius + config.collision_margin
         r, c = self.truth.spawn_cells[np.random.default_rng(seed).integers(len(self.truth.spawn_cells))]

@@ -43,7 +43,7 @@ SAMPLE_EVERY_M = 0.05
 ESCAPE_M = 1.0
 # What a plan keeps from known obstacles when it can, beyond the needed clearance: the mapper's collision margin
 # (0.05 m) and the half-voxel allowance of measuring to the obstacles' cell centres (0.05 m). Measured on five
-# suite worlds, 82 % of the baseline's collisions were moves within these 0.1 m (see README).
+# suite worlds, 82 % of the baseline's collisions were moves within these 0.1 m (docs/decisions/0008-comfortable-clearance-first.md).
 COMFORT_M = 0.1
 # A plan searches the lattice within HALF_WINDOW_M of the robot first (exact for goals at most that many metres of
 # moves away: no shorter path leaves the window), then a coarse lattice of COARSE_SPACING_M over the whole map on

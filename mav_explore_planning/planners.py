@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mav_explore_mapper.known_map import KnownMap
 from mav_explore_planning.frontiers import REACH_M, FrontierMemory, frontier_mask, near_mask, nodes_near
 from mav_explore_planning.lattice import BLOCKED_SIDE_M, COARSE_SPACING_M, HALF_WINDOW_M, SPACING_M, Move, \
     MoveLattice
@@ -40,14 +41,6 @@ class Plan:
     goal: np.ndarray  # world x, y
     kind: str         # "frontier", "best-position" or "home"
     frontier: bool = False  # the goal looks at a frontier (arriving counts an attempt)
-
-
-@dataclass(frozen=True)
-class KnownMap:
-    """The mapper's whole known map: occupancy voxels (rows = y), its corner's world position, voxel size."""
-    grid: np.ndarray
-    origin: tuple[float, float]
-    resolution: float
 
 
 class FrontierPlanner:

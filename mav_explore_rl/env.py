@@ -1,232 +1,35 @@
-"""MavExplore-v0: the thesis' exploration task as a Gymnasium environment.
-
-Four moves (up +y, down -y, right +x, left -x; 0.5 m). The observation is the last `frames` binary frames of the
-local submap (known mask, walls and, with `trail_steps`, the robot's recent path as a third channel), stacked
-oldest first: (12, 128, 128) uint8 by default, (8, 128, 128) under the thesis' rules.
-
-Two sets of rules (EnvConfig, ENV_PRESETS):
-- `thesis` (§3.4, §3.5): newly discovered voxels / reward_scale; a collision warning gives -20 instead, whatever
-  was discovered; every step without discoveries costs 0.1 times the number of such steps in a row; episodes
-  terminate after 30 steps in a row without discoveries or more than 5 collisions in a row, truncated at 500.
-  Idling out costs 46.5, crashing out at least 120, so no ending is a shortcut.
-- `default`: rewards in the loss's scale and nothing that depends on a counter the agent cannot see. Discovery
-  as in the thesis (a discovering step earns a median +0.29), a collision -1, a step without discoveries a
-  constant -0.01; the idle and collision limits end the episode as a truncation (bootstrapped, like the step
-  budget), so no value depends on how long the robot has idled; the shield masks every move the known map
-  already shows blocked (mav_explore_rl.shield); and a step earns 0.1 per metre it brings the robot closer to
-  the nearest frontier of its submap, and costs as much per metre away (mav_explore_rl.shaping), so that the
-  steps toward a door out of an explored room are told from the steps into its corner; the move straight back
-  to the cell just left is masked (unless it is the only move allowed), since a greedy policy whose stacked
-  frames stop changing otherwise flies back and forth between two cells until the idle limit, and so are the
-  moves back to the last 30 poses (`no_revisit_steps`): it flew squares, and longer loops past a shorter mask,
-  too. Under the thesis'
-  rules a collision was 70 median discoveries and the idle penalty reached -3 a step: the mean reward per step
-  was negative and Huber losses nearly L1.
-
-`info["allowed"]` holds the four moves the policy may choose: the shield's (all four without it), less the move
-the mapper just refused, or else (no_reverse) less the move back, and less the moves back to the last poses
-(no_revisit_steps); a mask that would leave no move is not applied.
+"""MavExplore-v0: the thesis' exploration task as a Gymnasium environment (MavExploreEnv documents it as
+Gymnasium documents its own). Its settings and the two rule sets are env_config's; the reward and endings of a
+step, episode_rules'; the moves the shield allows, mav_explore_planning.shield's.
 """
 from __future__ import annotations
 
 import dataclasses
-import math
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.commands import ACTION_NAMES, StepOutput
-from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, DenoiseFn, ObservationStack, frame_channels
-from mav_explore_rl.shield import ALL_ALLOWED, RecentPositions, allowed_from_output, without_reverse
-
-GENERATED_KINDS = ("primitives", "rooms", "maze", "forest")
-# What a world spec of several kinds draws from, each new world: "mixed" the thesis-like pair the presets were
-# tuned on, "any" every generated kind.
-MIXTURES = {"mixed": ("primitives", "rooms"), "any": GENERATED_KINDS}
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    reward_scale: float = 100.0  # new voxels per unit of reward (the thesis scaled "in a magnitude of 100")
-    collision_reward: float = -1.0
-    idle_penalty: float = 0.01  # per step without discoveries (times the steps in a row when idle_penalty_grows)
-    idle_penalty_grows: bool = False
-    max_idle_steps: int = 30
-    max_consecutive_collisions: int = 5  # the episode ends when exceeded
-    limits_terminate: bool = False  # the idle and collision limits terminate (thesis) or truncate the episode
-    max_episode_steps: int = 500
-    world_change_steps: int = 1  # generated worlds change after this many steps (0: never; 1: every episode)
-    frames: int = 4
-    wall_threshold: float = DEFAULT_WALL_THRESHOLD
-    shield: bool = True  # mask the moves the known map already shows blocked
-    shield_clearance: float = 0.3  # what a move must keep from known obstacles (the planners' robot radius)
-    # The mission's regime: after this many steps in a row without discoveries the global planner (best-position)
-    # flies the robot on and the policy goes on from where it lands (0: never; missions hand over after 10).
-    handover_steps: int = 0
-    # Reward per metre that a step brings the robot closer to the nearest frontier, and cost per metre away
-    # (mav_explore_rl.shaping; 0: none, as in the thesis). 0.1: a 0.5 m step toward it earns 5 idle penalties.
-    # A small gain, with no_reverse only (README, 2026-12-20).
-    frontier_shaping: float = 0.1
-    # Mask the move back to where the robot just came from, unless no other move is allowed: a greedy policy
-    # whose stacked frames stop changing loops back and forth between two cells.
-    no_reverse: bool = True
-    # A third channel in each frame: the robot's cells in its last `trail_steps` poses (preprocessing.PathTrail;
-    # 0: none, the thesis' two channels): the room it has flown through looks explored to it (README, 2026-12-20;
-    # 100 poses measured above 500).
-    trail_steps: int = 100
-    # Mask the moves back to where the robot was in its last `no_revisit_steps` poses, unless no other move is
-    # allowed (shield.RecentPositions: a greedy policy flew squares and longer loops until the idle limit; as
-    # many as that limit's steps, so no loop fits in it; 0: none; README, 2026-12-20, third session).
-    no_revisit_steps: int = 30
-
-    @property
-    def frame_channels(self) -> int:
-        return frame_channels(self.trail_steps)
-
-    def __post_init__(self) -> None:
-        """Refuse values no episode can be run with, naming the field."""
-        whole = {"max_idle_steps": 1, "max_consecutive_collisions": 0, "max_episode_steps": 1,
-                 "world_change_steps": 0, "frames": 1, "handover_steps": 0, "trail_steps": 0,
-                 "no_revisit_steps": 0}
-        for name, low in whole.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-                raise ValueError(f"EnvConfig.{name} must be a whole number >= {low}, got {value!r}")
-        for name in ("reward_scale", "collision_reward", "idle_penalty", "wall_threshold", "shield_clearance",
-                     "frontier_shaping"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"EnvConfig.{name} must be a finite number, got {value!r}")
-        if self.reward_scale <= 0:
-            raise ValueError(f"EnvConfig.reward_scale must be > 0, got {self.reward_scale}")
-        for name in ("idle_penalty", "shield_clearance", "frontier_shaping"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")
-        if not 0 < self.wall_threshold <= 255:
-            raise ValueError(f"EnvConfig.wall_threshold must be in (0, 255], got {self.wall_threshold}")
-
-
-ENV_PRESETS = {
-    "default": EnvConfig(),
-    "thesis": EnvConfig(collision_reward=-20.0, idle_penalty=0.1, idle_penalty_grows=True, limits_terminate=True,
-                        world_change_steps=10_000, shield=False, frontier_shaping=0.0,
-                        no_reverse=False, trail_steps=0, no_revisit_steps=0),
-}
-
-
-def env_rules(rules: str, changes: dict[str, Any] | None = None) -> EnvConfig:
-    """The EnvConfig of preset `rules` with `changes` (field: value) applied, for ablations of one rule at a time;
-    ValueError naming an unknown preset or field, or a value EnvConfig refuses."""
-    if rules not in ENV_PRESETS:
-        raise ValueError(f"unknown rules '{rules}' (one of {', '.join(ENV_PRESETS)})")
-    known = {f.name for f in dataclasses.fields(EnvConfig)}
-    unknown = sorted(set(changes or {}) - known)
-    if unknown:
-        raise ValueError(f"unknown environment settings {unknown} (known: {', '.join(sorted(known))})")
-    return dataclasses.replace(ENV_PRESETS[rules], **(changes or {}))
-
-
-# Rules added to EnvConfig after runs were saved, with the value that reproduces what those runs trained under.
-# The frontier shaping came with saving `env_config`, so a run without `env_config` trained without it too.
-RULES_ADDED = {"frontier_shaping": 0.0, "no_reverse": False, "trail_steps": 0, "no_revisit_steps": 0}
-
-
-def saved_env_changes(rules: str, saved: dict) -> dict[str, Any]:
-    """The changes from preset `rules` that reproduce the rules a run was trained under, from what its folder
-    saved: every EnvConfig field (`env_config`), authoritative even where the preset changed since; a rule added
-    since (RULES_ADDED) takes its value from before it was added; runs saved before `env_config` kept only their
-    `env_changes`."""
-    preset = env_rules(rules)
-    fields = {f.name for f in dataclasses.fields(EnvConfig)}
-    saved_config = saved.get("env_config") or {}
-    before = {k: v for k, v in RULES_ADDED.items() if k not in saved_config}
-    trained = {**before, **{k: v for k, v in saved_config.items() if k in fields}}
-    if "env_config" not in saved:
-        trained.update(saved.get("env_changes") or {})
-    return {k: v for k, v in trained.items() if v != getattr(preset, k)}
-
-
-def parse_env_change(text: str) -> tuple[str, Any]:
-    """"FIELD=VALUE" (an EnvConfig field, e.g. shield=false, world_change_steps=10000) as (field, typed value);
-    ValueError saying what was expected."""
-    name, sep, raw = text.partition("=")
-    fields = {f.name: f for f in dataclasses.fields(EnvConfig)}
-    if not sep or name not in fields:
-        raise ValueError(f"'{text}' is not FIELD=VALUE with an environment setting as FIELD "
-                         f"(one of {', '.join(sorted(fields))})")
-    default = fields[name].default
-    if isinstance(default, bool):
-        if raw.lower() not in ("true", "false"):
-            raise ValueError(f"{name} takes true or false, got '{raw}'")
-        return name, raw.lower() == "true"
-    try:
-        return name, type(default)(raw)
-    except ValueError:
-        raise ValueError(f"{name} takes a{'n integer' if isinstance(default, int) else ' number'}, "
-                         f"got '{raw}'") from None
-
-
-def step_reward(config: EnvConfig, new_voxels: int, collision: bool, idle_steps: int) -> float:
-    """The reward of one step; `idle_steps` counts this step if it discovered nothing."""
-    reward = config.collision_reward if collision else new_voxels / config.reward_scale
-    if idle_steps == 0:
-        return reward
-    return reward - config.idle_penalty * (idle_steps if config.idle_penalty_grows else 1)
-
-
-class EpisodeRules:
-    """The thesis' reward and endings, step by step: what the environment applies, and what the offline reader
-    applies again to recorded missions."""
-
-    def __init__(self, config: EnvConfig):
-        self.config = config
-        self.reset()
-
-    def reset(self, output: StepOutput | None = None) -> None:
-        """A new episode; `output`, its first answer, is needed for the frontier shaping only."""
-        self.steps = self.idle_steps = self.collisions_in_a_row = 0
-        self.frontier_distance = self._frontier_distance(output)
-
-    def _frontier_distance(self, output: StepOutput | None) -> float:
-        if not self.config.frontier_shaping or output is None:
-            return 0.0
-        from mav_explore_rl.shaping import frontier_distance  # numba: compiled only where shaping is on
-        return frontier_distance(output, self.config.shield_clearance)
-
-    def handed_over(self, steps: int, output: StepOutput | None = None) -> None:
-        """`steps` flown by the global planner, ending at answer `output`: they count toward the budget; the
-        robot is no longer stuck; the shaping goes on from where they ended (the planner's way is not the
-        policy's)."""
-        self.steps += steps
-        self.idle_steps = self.collisions_in_a_row = 0
-        self.frontier_distance = self._frontier_distance(output)
-
-    def step(self, new_voxels: int, collision: bool, output: StepOutput | None = None) -> tuple[float, bool, bool]:
-        """(reward, terminated, truncated) of one step; `output`, its (last) answer, for the frontier shaping."""
-        self.steps += 1
-        self.idle_steps = 0 if new_voxels > 0 else self.idle_steps + 1
-        self.collisions_in_a_row = self.collisions_in_a_row + 1 if collision else 0
-        reward = step_reward(self.config, new_voxels, collision, self.idle_steps)
-        if self.config.frontier_shaping:
-            distance, self.frontier_distance = self.frontier_distance, self._frontier_distance(output)
-            reward += self.config.frontier_shaping * (distance - self.frontier_distance)
-        limit = (self.idle_steps >= self.config.max_idle_steps
-                 or self.collisions_in_a_row > self.config.max_consecutive_collisions)
-        terminated = limit and self.config.limits_terminate
-        return reward, terminated, not terminated and (limit or self.steps >= self.config.max_episode_steps)
+from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.transports import LocalTransport
+from mav_explore_planning.lattice import Move
+from mav_explore_planning.planners import planning_clearance
+from mav_explore_planning.shield import ALL_ALLOWED, RecentPositions, allowed_from_output, without_reverse
+from mav_explore_rl.env_config import GENERATED_KINDS, MIXTURES, EnvConfig
+from mav_explore_rl.episode_rules import EpisodeRules
+from mav_explore_rl.handover import HandOver
+from mav_explore_rl.preprocessing import DenoiseFn, ObservationStack
 
 
 def resolve_denoiser(denoiser: DenoiseFn | str | None) -> DenoiseFn | None:
     if denoiser is None or denoiser == "none":
         return None
     if denoiser == "default":
-        from mav_explore_rl.denoiser import default_denoiser
+        from mav_explore_rl.denoiser import default_denoiser  # why: torch, loaded only where a denoiser is used
         return default_denoiser()
     if isinstance(denoiser, str):
-        from mav_explore_rl.denoiser import Denoiser
+        from mav_explore_rl.denoiser import Denoiser  # why: torch, loaded only where a denoiser is used
         return Denoiser(denoiser)
     return denoiser
 
@@ -237,6 +40,88 @@ def _submap(output: StepOutput) -> tuple:
 
 
 class MavExploreEnv(gym.Env):
+    """A MAV explores an unknown 2D world with the mapper's local submaps as its eyes (the thesis' task).
+
+    ## Description
+
+    Each step moves the robot 0.5 m in one of four directions; the mapper (in-process, or a mapper_node over ROS,
+    one code path) integrates a laser scan and answers with its ESDF submap around the robot, the voxels newly
+    discovered and whether the move was refused (a collision warning: the robot stays where it was). An episode
+    is a spawn in a world: a generated kind (`primitives`, `rooms`, `maze`, `forest`; a new one every
+    `world_change_steps`), a mixture of kinds (`mixed`, `any`), a seeded spec (`rooms:seed=3,width=16`) or a
+    map (`map:PATH.yaml`).
+
+    ## Action Space
+
+    `Discrete(4)`: 0 up (+y), 1 down (-y), 2 right (+x), 3 left (-x), 0.5 m each. `info["allowed"]` says which
+    of them the policy may choose (below); the environment flies any of the four.
+
+    ## Observation Space
+
+    `observation="thesis"` (the default): `Box(0, 255, (C * frames, 128, 128), uint8)`, the last `frames` (4)
+    binary frames of the submap, oldest first, each of C channels: the known mask, the walls and, with
+    `trail_steps`, the robot's cells in its last `trail_steps` poses (C = 3: (12, 128, 128) under the `default`
+    rules; C = 2, the thesis' frames: (8, 128, 128) under `thesis`). Rows are y, row 0 the smallest.
+    `observation="extended"`: `Dict(image=<that Box>, last_action=Discrete(5, start=-1), collision=Discrete(2))`,
+    the last action (-1 after reset) and whether the mapper refused it.
+
+    ## Rewards
+
+    The sum of (EnvConfig; episode_rules.step_reward and EpisodeRules):
+    - discovery: new voxels / `reward_scale` (100), or `collision_reward` instead on a refused move, whatever
+      was discovered;
+    - idling: minus `idle_penalty` on a step without discoveries, times the steps in a row without them when
+      `idle_penalty_grows`;
+    - frontier shaping: `frontier_shaping` per metre the step brought the robot closer to the nearest frontier
+      of its submap, and as much off per metre away (a potential's difference: no loop earns from it).
+
+    ## Starting State
+
+    A random spawn in the episode's world (`reset(seed=...)` draws a new world of a generated kind;
+    `options={"world": SPEC}` flies that one).
+
+    ## Episode End
+
+    Truncated after `max_episode_steps` (500). After `max_idle_steps` (30) steps in a row without discoveries,
+    or more than `max_consecutive_collisions` (5) refused moves in a row, the episode ends as a termination when
+    `limits_terminate`, else as a truncation (bootstrapped, like the step budget). With `handover_steps` (the
+    mission's regime) a stuck policy hands over to the best-position planner instead; the episode terminates
+    when no reachable frontier is left.
+
+    ## Info
+
+    `reset` and `step` both return `new_voxels`, `collision`, `coverage` (the observed share of the free space
+    observable from where the robot can go), `coverage_connected` (of every free cell connected to the spawn),
+    `allowed` ((4,) bool: the shield's moves, all four without it, less the move the mapper just refused or else,
+    under `no_reverse`, the move back, less the moves back to the last `no_revisit_steps` poses; a mask that
+    would leave no move is not applied), `pose` (x, y, yaw), `known_voxels`, `episode_step`, `idle_steps`,
+    `last_action` (-1 after reset), `world` (the episode's spec) and `planned_steps` (steps the planner flew
+    in this step, with `handover_steps`).
+
+    ## Rule Sets
+
+    `env_config.ENV_PRESETS` (`mav-explore train --rules`, by default the name of its `--preset`):
+    - `default`: rewards in the loss's scale and nothing that depends on a counter the agent cannot see:
+      discovery / 100, a collision -1, a constant -0.01 per step without discoveries, frontier shaping 0.1; the
+      idle and collision limits truncate; a new world every episode; the shield on (moves the known submap shows
+      blocked are not allowed), the move back and the moves back to the last 30 poses masked, a path trail of
+      100 poses in the frames.
+    - `thesis` (§3.4, §3.5; `mav-explore train --preset thesis`): discovery / 100, a collision -20, -0.1 times
+      the steps in a row without discoveries, no shaping; the idle and collision limits terminate (idling out
+      costs 46.5, crashing out at least 120: no ending is a shortcut); a new world every 10,000 steps; no
+      shield, no move masks and the thesis' two channels.
+
+    ## Arguments
+
+    `transport` ("local": the mapper core in-process; "ros": a running mapper_node, lockstep by step id, in
+    `namespace`, waiting `timeout` s), `world` (above), `config` (an EnvConfig; any of its fields may also be
+    given as a keyword), `mapper_config` (the submaps expected), `denoiser`, `render_mode` ("rgb_array": the
+    newest frame, unknown grey, free white, walls black, the trail blue) and `observation` (above).
+
+    ## Version History
+
+    - v0: the current version.
+    """
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, transport: str = "local", world: str = "primitives", config: EnvConfig | None = None,
@@ -249,13 +134,12 @@ class MavExploreEnv(gym.Env):
         an episode's start, and whether the mapper refused it)."""
         self.config = dataclasses.replace(config or EnvConfig(), **config_overrides)
         if transport == "local":
-            from mav_explore_rl.transports import LocalTransport
             self.transport = LocalTransport(mapper_config)
         elif transport == "ros":
             if self.config.handover_steps:
                 raise ValueError("handover_steps needs the in-process mapper (transport='local'): the global "
                                  "planner reads the whole known map")
-            from mav_explore_rl.transports import RosTransport
+            from mav_explore_mapper.ros_transport import RosTransport  # why: rclpy, only where the env runs on ROS
             self.transport = RosTransport(namespace, timeout, mapper_config=mapper_config)
         else:
             raise ValueError(f"unknown transport '{transport}' (local or ros)")
@@ -277,6 +161,8 @@ class MavExploreEnv(gym.Env):
         self._stack = ObservationStack(self.config.frames, size, self.config.trail_steps, self.config.wall_threshold,
                                        self.denoiser)
         self.rules = EpisodeRules(self.config)
+        self._handover = HandOver(self.transport, planning_clearance(self.transport.config)) \
+            if self.config.handover_steps else None
         self._recent = RecentPositions(self.config.no_revisit_steps)  # 0: it keeps none and masks nothing
         self._world: str | None = None
         self._world_steps = 0
@@ -305,10 +191,8 @@ class MavExploreEnv(gym.Env):
         output = self.transport.reset(int(self.np_random.integers(2**31 - 1)), world)
         self._episode_world = world
         self.rules.reset(output)
-        self._history = [(output.pose[0], output.pose[1], output.new_voxels)]
-        if self.config.handover_steps:  # imported here: the planners cost 0.7 s (numba) that few need
-            from mav_explore_planning.planners import BestPositionPlanner, planning_clearance
-            self._planner = BestPositionPlanner(planning_clearance(self.transport.config))
+        if self._handover is not None:
+            self._handover.start(output)
         self._last_action = -1
         images = self._stack.reset(*_submap(output))
         self._recent.reset()
@@ -329,39 +213,29 @@ class MavExploreEnv(gym.Env):
         images = self._stack.push(*_submap(output))
         self._recent.add(output.pose)
         planned = 0
-        if self.config.handover_steps:  # the best-position planner's memory of where the robot discovered what
-            self._history.append((output.pose[0], output.pose[1], output.new_voxels))
-        if self.config.handover_steps and self.rules.idle_steps >= self.config.handover_steps and \
-                not (terminated or truncated):
-            output, images, planned, explored = self._hand_over(output, images)
-            terminated, truncated = explored, not explored and self.rules.steps >= self.config.max_episode_steps
+        if self._handover is not None:
+            self._handover.record(output)
+            if self.rules.idle_steps >= self.config.handover_steps and not (terminated or truncated):
+                output, images, planned, explored = self._hand_over(output, images)
+                terminated, truncated = explored, not explored and self.rules.steps >= self.config.max_episode_steps
         return self._observation(images, output), reward, terminated, truncated, self._info(output, planned)
 
     def _hand_over(self, output: StepOutput, images: np.ndarray):
-        """The global planner's plan flown, as a mission does when its policy is stuck (mav_explore_planning.
-        mission): its steps count toward the step budget but their discoveries are not the policy's reward, and
-        the policy's next transition starts where the plan ended, so it learns from the states a mission leaves
-        it in. (answer, images, steps flown, whether no reachable frontier is left: the world is explored)."""
-        known = self.transport.known_map()
-        plan, _ = self._planner.plan(known, np.array(output.pose[:2]), self._history)
-        if plan is None:
+        """The global planner's plan flown (handover.HandOver), as a mission does when its policy is stuck
+        (mav_explore_missions.mission): its steps count toward the step budget but their discoveries are not the
+        policy's reward, and the policy's next transition starts where the plan ended, so it learns from the
+        states a mission leaves it in. (answer, images, steps flown, whether no reachable frontier is left: the
+        world is explored)."""
+        def flown(move: Move, answer: StepOutput) -> None:
+            nonlocal images
+            self._last_action, self._last_output = move.action, answer
+            images = self._stack.push(*_submap(answer))
+            self._recent.add(answer.pose)
+        output, steps, explored = self._handover.fly(output, self.config.max_episode_steps - self.rules.steps, flown)
+        if explored:
             return output, images, 0, True
-        flown = 0
-        for move in plan.moves[:self.config.max_episode_steps - self.rules.steps]:
-            start = np.array(output.pose[:2])
-            output = self.transport.step(move.action, move.length)
-            flown += 1
-            self._last_action, self._last_output = move.action, output
-            images = self._stack.push(*_submap(output))
-            self._recent.add(output.pose)
-            self._history.append((output.pose[0], output.pose[1], output.new_voxels))
-            if output.collision:
-                self._planner.collided(start, move.action)
-                break
-        else:
-            self._planner.arrived(self.transport.known_map(), plan, np.array(output.pose[:2]))
-        self.rules.handed_over(flown, output)
-        return output, images, flown, False
+        self.rules.handed_over(steps, output)
+        return output, images, steps, False
 
     def _observation(self, images: np.ndarray, output: StepOutput):
         if self.observation == "thesis":

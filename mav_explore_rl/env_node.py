@@ -29,10 +29,11 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from mav_explore_mapper.client import MapperUnavailable
-from mav_explore_rl.policy import SendWindow, TransitionBatcher
-from mav_explore_rl.policy_server_node import GET_ACTION_SERVICE
-from mav_explore_rl.shield import mask_bits
-from mav_explore_rl.trainer_node import PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_QOS, TRANSITIONS_TOPIC
+from mav_explore_planning.shield import mask_bits
+from mav_explore_rl.env import MavExploreEnv
+from mav_explore_rl.interface import GET_ACTION_SERVICE, PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_QOS, \
+    TRANSITIONS_TOPIC
+from mav_explore_rl.transitions import SendWindow, TransitionBatcher
 from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
 
 POLICIES = ("random", "server")
@@ -66,7 +67,6 @@ class EnvNode(Node):
                             "which this actor waits for it (-1: never waits)", -1, 10_000)
         if self.policy not in POLICIES:
             raise StartupError(f"parameter 'policy' must be one of {POLICIES}, got '{self.policy}'")
-        from mav_explore_rl.env import MavExploreEnv
         self.env = MavExploreEnv(transport="ros", world=world, namespace=mapper_namespace or self.get_namespace(),
                                  timeout=timeout, render_mode="rgb_array")
         self.env.transport.cancelled = stop_requested

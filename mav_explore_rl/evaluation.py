@@ -8,8 +8,7 @@ measures what training optimises; missions (`mav-explore evaluate`) measure the 
 world is noise (measured: per-episode SD 0.118 of final coverage; the same model scored 0.094-0.153 on six
 worlds with other spawns), hence many worlds, several spawns and an interval with every mean.
 
-The interval is a percentile bootstrap of the mean (10,000 resamples, seeded): world kinds have few episodes
-and skewed coverage, where a normal interval would be too narrow.
+Results are summarised with their intervals by reports.summarise.
 """
 from __future__ import annotations
 
@@ -17,12 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mav_explore_rl.env import MIXTURES, EnvConfig, MavExploreEnv
+from mav_explore_rl.env import MavExploreEnv
+from mav_explore_rl.env_config import MIXTURES, EnvConfig
+from mav_explore_rl.teacher import FrontierTeacher
 
 EVAL_SEED_BASE = 2**40
 VALIDATION_SEED_BASE = 2**42  # worlds that choose a run's best policy (training.Trainer), never the test's
 EVAL_KINDS = MIXTURES["mixed"]
-BOOTSTRAP_RESAMPLES = 10_000
 
 
 @dataclass(frozen=True)
@@ -46,19 +46,6 @@ def kinds_of(world: str) -> tuple[str, ...]:
     """The kinds a training world spec draws from: evaluation uses unseen worlds of the same kinds."""
     kind = world.split(":")[0]
     return MIXTURES.get(kind, (kind,))
-
-
-def interval(values, confidence: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
-    """(mean, low, high): the mean and its percentile-bootstrap interval."""
-    values = np.asarray(values, dtype=np.float64)
-    if values.size < 2:
-        mean = float(values.mean()) if values.size else float("nan")
-        return mean, mean, mean
-    rng = np.random.default_rng(seed)
-    means = values[rng.integers(values.size, size=(BOOTSTRAP_RESAMPLES, values.size))].mean(axis=1)
-    tail = (1.0 - confidence) / 2.0
-    low, high = np.quantile(means, [tail, 1.0 - tail])
-    return float(values.mean()), float(low), float(high)
 
 
 def run_episodes(policy_factory, episodes, env_config: EnvConfig | None = None, progress=None) -> list[dict]:
@@ -86,18 +73,6 @@ def run_episodes(policy_factory, episodes, env_config: EnvConfig | None = None, 
     return results
 
 
-def summarise(results: list[dict]) -> dict:
-    """Per world kind and over all: episodes, mean final coverage with its 95 % interval, collisions per 100
-    steps."""
-    def block(rows) -> dict:
-        mean, low, high = interval([r["final_coverage"] for r in rows])
-        steps = sum(r["steps"] for r in rows)
-        return {"episodes": len(rows), "mean": round(mean, 4), "low": round(low, 4), "high": round(high, 4),
-                "collisions_per_100_steps": round(100.0 * sum(r["collisions"] for r in rows) / max(steps, 1), 2)}
-    kinds = sorted({r["kind"] for r in results})
-    return {"all": block(results), **{kind: block([r for r in results if r["kind"] == kind]) for kind in kinds}}
-
-
 def random_factory(seed: int = 0):
     """Uniformly random moves among the allowed ones (never the move just refused; under no_reverse, not the move
     back), a new stream per episode."""
@@ -122,8 +97,6 @@ def greedy_factory(learner):
 
 def frontier_factory():
     """The frontier baseline on the environment's 0.5 m moves (mav_explore_rl.teacher)."""
-    from mav_explore_rl.teacher import FrontierTeacher
-
     def factory():
         teacher = FrontierTeacher()
         return lambda observation, info, env: teacher.act(env, info)

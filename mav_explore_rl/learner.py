@@ -1,12 +1,12 @@
 """The Rainbow-style DQN learner, ROS-free: double Q-learning with a target network, prioritized replay's
 importance weights, dueling and noisy networks, n-step returns and distributional C51 as options. Every component
-can be switched off for ablations (LearnerConfig). It learns from replay batches (mav_explore_rl.replay) and
-acts on observations; training loops (`mav-explore train`, trainer_node) only feed it.
+can be switched off for ablations (learner_config.LearnerConfig). It learns from replay batches
+(mav_explore_rl.replay) and acts on observations; training loops (`mav-explore train`, trainer_node) only feed it.
 
 A move the mapper just refused leaves the observation almost unchanged, so a greedy policy would repeat it:
 actions are masked — the last action is never chosen again right after it collided — when acting (greedy or
-random) and in the bootstrap target's argmax. The environment's shield (mav_explore_rl.shield) adds the moves
-the known map already shows blocked to the same mask (`allowed`).
+random) and in the bootstrap target's argmax (action_masks.allowed_actions). The environment's shield
+(mav_explore_planning.shield) adds the moves the known map already shows blocked to the same mask (`allowed`).
 
 Exploration before learning starts is uniformly random among the allowed moves (the untrained network would
 act as one fixed random policy: with noisy nets, two actions 76 % / 24 % of the time and the other two never);
@@ -20,88 +20,14 @@ from __future__ import annotations
 import copy
 import dataclasses
 import warnings
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from mav_explore_rl.networks import ACTIONS, QNetwork
-
-OBSERVATIONS = ("thesis", "extended")
-
-
-@dataclass(frozen=True)
-class LearnerConfig:
-    gamma: float = 0.99
-    learning_rate: float = 1e-4
-    learning_rate_final_fraction: float = 1.0  # the rate falls linearly to this share of it over total_steps
-    batch_size: int = 32
-    buffer_size: int = 200_000
-    learning_starts: int = 5_000  # environment steps before the first update
-    train_freq: int = 4  # environment steps (over all actors) per update
-    target_update: int = 2_000  # environment steps between target syncs
-    total_steps: int = 500_000  # what the schedules (epsilon, beta, learning rate) are spread over
-    exploration_fraction: float = 0.1  # of total_steps, epsilon falls linearly (epsilon-greedy only)
-    exploration_initial_eps: float = 1.0
-    exploration_final_eps: float = 0.02
-    double: bool = True
-    dueling: bool = True
-    noisy: bool = True  # noisy nets explore: epsilon is 0 then
-    sigma0: float = 0.5
-    prioritized: bool = True
-    alpha: float = 0.6
-    beta0: float = 0.4  # importance-weight exponent, annealed linearly to 1 over total_steps
-    n_step: int = 3
-    atoms: int = 1  # 1: one Q-value per action; 51: C51
-    v_min: float = -50.0
-    v_max: float = 50.0
-    max_grad_norm: float = 10.0
-    observation: str = "thesis"  # or "extended": the head also sees the last action and the collision flag
-    mask_refused: bool = True
-    pool: int = 4  # the 128 x 128 window seen as 32 x 32 cells of 0.8 m (see networks.py for the costs)
-    centre: bool = False  # also the window's centre at full resolution (networks.py); the default preset's
-    hidden: int = 128
-    demo_margin: float = 0.8  # DQfD's expert margin
-    demo_weight: float = 1.0  # DQfD's lambda_2: the large-margin loss's weight on demonstrations
-
-    def __post_init__(self) -> None:
-        positive = ("learning_rate", "batch_size", "buffer_size", "train_freq", "target_update", "total_steps",
-                    "n_step", "atoms", "pool", "hidden")
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ValueError(f"trainer setting '{name}' must be > 0, got {getattr(self, name)!r}")
-        for name in ("gamma", "exploration_fraction", "exploration_initial_eps", "exploration_final_eps", "alpha",
-                     "beta0", "learning_rate_final_fraction"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"trainer setting '{name}' must be within [0, 1], got {getattr(self, name)!r}")
-        if self.observation not in OBSERVATIONS:
-            raise ValueError(f"trainer setting 'observation' must be one of {OBSERVATIONS}, got {self.observation!r}")
-        if self.atoms > 1 and not self.v_min < self.v_max:
-            raise ValueError(f"trainer settings v_min {self.v_min} must be below v_max {self.v_max}")
-
-    def replace(self, **changes) -> "LearnerConfig":
-        return dataclasses.replace(self, **changes)
-
-
-def refused_actions(last_actions: np.ndarray, collisions: np.ndarray) -> np.ndarray:
-    """The action each state must not repeat (its last one, when that collided), or -1."""
-    return np.where(np.asarray(collisions, dtype=bool), np.asarray(last_actions), -1)
-
-
-def allowed_actions(last_actions, collisions, allowed=None, mask_refused: bool = True) -> np.ndarray:
-    """(B, 4) bool: the moves each state may choose: `allowed` (all, when None), less the refused move; a state
-    left with none gets all but the refused one back (the true world decides)."""
-    last_actions = np.asarray(last_actions)
-    mask = np.ones((len(last_actions), ACTIONS), dtype=bool) if allowed is None else np.array(allowed, dtype=bool)
-    refused = refused_actions(last_actions, collisions) if mask_refused else np.full(len(mask), -1)
-    rows = np.nonzero(refused >= 0)[0]
-    mask[rows, refused[rows]] = False
-    empty = ~mask.any(axis=1)
-    mask[empty] = True
-    mask[empty & (refused >= 0), refused[empty & (refused >= 0)]] = False
-    return mask
-
+from mav_explore_rl.action_masks import allowed_actions
+from mav_explore_rl.learner_config import LearnerConfig
+from mav_explore_rl.networks import QNetwork
 
 def linear_schedule(start: float, end: float, duration: float, step: int) -> float:
     return end if duration <= 0 else start + (end - start) * min(step / duration, 1.0)

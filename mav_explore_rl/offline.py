@@ -35,7 +35,8 @@ from mav_explore_bag.reader import BagReader
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.interface import ACTION_TOPIC, STEP_RESULT_TOPIC
 from mav_explore_mapper.ros_messages import step_output_from_message
-from mav_explore_rl.env import EnvConfig, EpisodeRules
+from mav_explore_rl.env_config import EnvConfig
+from mav_explore_rl.episode_rules import EpisodeRules
 from mav_explore_rl.preprocessing import DenoiseFn, ObservationStack
 from mav_explore_ros.names import absolute
 

@@ -22,8 +22,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from mav_explore_rl import evaluation
-from mav_explore_rl.env import MavExploreEnv, env_rules, saved_env_changes
+from mav_explore_rl import evaluation, reports
+from mav_explore_rl.env import MavExploreEnv
+from mav_explore_rl.env_config import env_rules, saved_env_changes
 from mav_explore_rl.networks import network_input, torso
 
 ALGOS = ("sb3-dqn", "sb3-ppo", "sb3-a2c")
@@ -141,7 +142,7 @@ def train_peer(algo: str, run, out: Path) -> dict:
     results = evaluation.run_episodes(sb3_factory(model), episodes, run.env_config) if episodes else []
     evaluations = []
     if results:
-        summary = evaluation.summarise(results)
+        summary = reports.summarise(results)
         evaluations.append({"step": int(model.num_timesteps), "mean_final_coverage": summary["all"]["mean"],
                             "summary": summary, "final_coverage": [round(r["final_coverage"], 4) for r in results]})
     (out / "evaluations.json").write_text(json.dumps(evaluations, indent=1))

@@ -23,19 +23,18 @@ import numpy as np
 from mav_explore_msgs.msg import ActionCommand, PolicyWeights, StepResult
 from mav_explore_msgs.srv import GetAction
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from mav_explore_mapper.interface import ACTION_TOPIC, LOCKSTEP_QOS, STEP_RESULT_TOPIC
-from mav_explore_rl.env import EnvConfig
+from mav_explore_planning.shield import bits_mask
+from mav_explore_rl.checkpoints import DEFAULT_MODEL, FORMAT, PolicyError, load_policy
+from mav_explore_rl.driver import Driver
+from mav_explore_rl.env_config import EnvConfig
+from mav_explore_rl.interface import GET_ACTION_QOS, GET_ACTION_SERVICE, WEIGHTS_QOS, WEIGHTS_TOPIC
+from mav_explore_rl.policy_server import PolicyServer
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD
-from mav_explore_rl.shield import bits_mask
-from mav_explore_rl.trainer_node import WEIGHTS_QOS, WEIGHTS_TOPIC
 from mav_explore_ros.names import namespaced
 from mav_explore_ros.runtime import StartupError, declare, spin_node
 
-GET_ACTION_SERVICE = "get_action"
-# Requests of many actors may arrive at once; rclpy's default of 10 would drop the oldest beyond ten waiting.
-GET_ACTION_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 # A command published before the mapper's subscription has matched would be lost: it waits, checked this often.
 UNMATCHED_RETRY_S = 0.2
 
@@ -54,13 +53,10 @@ class PolicyServerNode(Node):
         trail_steps = declare(self, "trail_steps", EnvConfig().trail_steps, "poses of the robot's path drawn in "
                               "each frame (the environment's EnvConfig.trail_steps; 0: none)", 0, 10**6)
         threads = declare(self, "torch_threads", 1, "threads torch may use per request", 1, 256)
-        import torch
-
-        from mav_explore_rl.policy import Driver, PolicyError, PolicyServer, load_policy
+        import torch  # why: torch loads here, under the node's own signal handling, not at import (see main)
         torch.set_num_threads(threads)
         self.server = PolicyServer(frames, size, wall_threshold, trail_steps)
         if checkpoint == "shipped":
-            from mav_explore_rl.policy import DEFAULT_MODEL
             checkpoint = str(DEFAULT_MODEL)
         if checkpoint not in ("", "none"):
             try:
@@ -84,7 +80,6 @@ class PolicyServerNode(Node):
             self.create_timer(UNMATCHED_RETRY_S, self._send_unsent)
 
     def _on_get_action(self, request: GetAction.Request, response: GetAction.Response) -> GetAction.Response:
-        from mav_explore_rl.policy import PolicyError
         submap = request.submap
         if len(request.observation) and (submap.width or submap.height or len(submap.esdf)):
             answer = self.server.answer_error(PolicyError("give either a submap or an observation, not both"))
@@ -108,7 +103,6 @@ class PolicyServerNode(Node):
         return response
 
     def _on_weights(self, msg: PolicyWeights) -> None:
-        from mav_explore_rl.policy import FORMAT, PolicyError, load_policy
         try:
             if msg.format != FORMAT:
                 raise PolicyError(f"format '{msg.format}' is not '{FORMAT}'")

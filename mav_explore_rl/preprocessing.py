@@ -12,7 +12,7 @@
 
 Beyond the thesis, a third channel can show the robot's own recent path (`PathTrail`): a robot-centred window of
 an explored room looks the same whatever the robot did there, so a greedy policy on it repeats itself (squares
-in an explored room, README 2026-12-20); the trail tells it where it has been.
+in an explored room, docs/decisions/0004-path-trail.md); the trail tells it where it has been.
 """
 from __future__ import annotations
 

@@ -60,7 +60,7 @@ _SLOT_FIELDS = (
     ("oldest", np.int64),        # serial of the oldest frame this frame's stack needs
     ("last_action", np.int32),   # the extras that came with the frame (part of the state)
     ("collision", np.bool_),
-    ("allowed", np.uint8),       # the moves the policy may choose in this state (4 bits, mav_explore_rl.shield)
+    ("allowed", np.uint8),       # the moves the policy may choose in this state (4 bits, mav_explore_planning.shield)
     ("action", np.int32),        # the transition from this frame
     ("demonstration", np.bool_),  # the action was a teacher's (DQfD's large-margin loss applies)
     ("reward", np.float32),
@@ -370,7 +370,7 @@ class ReplayBuffer:
     def start_episode(self, actor: int, frame: np.ndarray, last_action: int = -1, collision: bool = False,
                       allowed: int = ALL_MOVES) -> None:
         """The first frame of `actor`'s new episode (with the extras of the reset's observation; `allowed`: the
-        moves allowed in it as 4 bits, mav_explore_rl.shield.mask_bits).
+        moves allowed in it as 4 bits, mav_explore_planning.shield.mask_bits).
 
         An episode of this actor still running is abandoned: it counts as truncated at its newest frame."""
         self._check_actor(actor)

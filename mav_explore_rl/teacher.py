@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from mav_explore_mapper.known_map import KnownMap
 from mav_explore_planning.frontiers import frontier_mask
-from mav_explore_planning.planners import FrontierPlanner, KnownMap
+from mav_explore_planning.planners import FrontierPlanner
 
 MOVE_M = 0.5
 

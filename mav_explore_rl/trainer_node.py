@@ -23,21 +23,16 @@ from pathlib import Path
 import numpy as np
 from mav_explore_msgs.msg import PolicyWeights, TrainerProgress, TransitionBatch
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
 
-from mav_explore_rl.env import EnvConfig
+from mav_explore_rl.checkpoints import PolicyError
+from mav_explore_rl.env_config import EnvConfig
+from mav_explore_rl.interface import PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_QOS, TRANSITIONS_TOPIC, WEIGHTS_QOS, \
+    WEIGHTS_TOPIC
+from mav_explore_rl.learner_config import LearnerConfig
 from mav_explore_rl.preprocessing import frame_channels
+from mav_explore_rl.transitions import Records
 from mav_explore_ros.runtime import StartupError, declare, spin_node
-
-TRANSITIONS_TOPIC = "transitions"
-WEIGHTS_TOPIC = "policy_weights"
-PROGRESS_TOPIC = "trainer_progress"
-# A trainer busy with updates may fall behind by 100 batches before a sender's batches are lost.
-TRANSITIONS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-WEIGHTS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# The latest only: an actor waiting for the trainer needs to know where it stands now (and gets it when it joins).
-PROGRESS_QOS = WEIGHTS_QOS
 
 LEARNER_DESCRIPTIONS = {
     "gamma": "discount factor", "learning_rate": "Adam learning rate",
@@ -63,7 +58,6 @@ LEARNER_DESCRIPTIONS = {
 
 
 def batch_records(msg: TransitionBatch):
-    from mav_explore_rl.policy import Records
     return Records(np.frombuffer(msg.frames, dtype=np.uint8), np.frombuffer(msg.actions, dtype=np.int8),
                    np.frombuffer(msg.rewards, dtype=np.float32), np.frombuffer(msg.endings, dtype=np.uint8),
                    np.array(msg.collisions, dtype=bool),
@@ -74,7 +68,6 @@ def batch_records(msg: TransitionBatch):
 class TrainerNode(Node):
     def __init__(self) -> None:
         super().__init__("trainer_node")
-        from mav_explore_rl.learner import LearnerConfig
         settings = {f.name: declare(self, f.name, f.default, LEARNER_DESCRIPTIONS[f.name])
                     for f in dataclasses.fields(LearnerConfig)}
         output = declare(self, "output", "", "folder for checkpoint.pt and model.pt ('': none written)")
@@ -98,9 +91,10 @@ class TrainerNode(Node):
             config = LearnerConfig(**settings)
         except ValueError as exc:
             raise StartupError(str(exc)) from exc
+        # why: torch loads here, under the node's own signal handling, not at import (see main)
         import torch
 
-        from mav_explore_rl.policy import StreamTrainer
+        from mav_explore_rl.stream_trainer import StreamTrainer  # why: torch (the line above)
         torch.set_num_threads(threads)
         try:
             self.trainer = StreamTrainer(config, (frame_channels(trail_steps), size, size), frames, actors,
@@ -116,7 +110,6 @@ class TrainerNode(Node):
         self._publish_progress()  # actors send once they hear from a trainer
 
     def _on_batch(self, msg: TransitionBatch) -> None:
-        from mav_explore_rl.policy import PolicyError
         trainer = self.trainer
         before = trainer.learner.steps
         lost = trainer.feeder.lost_batches

@@ -25,7 +25,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import os
 import signal
 import time
 from dataclasses import dataclass, field
@@ -38,11 +37,16 @@ import torch
 import yaml
 from tqdm import tqdm
 
-from mav_explore_rl import evaluation
-from mav_explore_rl.env import EnvConfig, MavExploreEnv, env_rules, saved_env_changes
-from mav_explore_rl.learner import DQNLearner, LearnerConfig
+from mav_explore_planning.shield import mask_bits
+from mav_explore_rl import evaluation, reports
+from mav_explore_rl.checkpoints import BEST_MODEL_FILE, CHECKPOINT_FILE, MODEL_FILE, load_checkpoint, \
+    policy_checkpoint, save, write_atomically
+from mav_explore_rl.env import MavExploreEnv
+from mav_explore_rl.env_config import EnvConfig, env_rules, saved_env_changes
+from mav_explore_rl.learner import DQNLearner
+from mav_explore_rl.learner_config import LearnerConfig
 from mav_explore_rl.replay import ReplayBuffer
-from mav_explore_rl.shield import mask_bits
+from mav_explore_rl.teacher import FrontierTeacher
 
 PRESETS = ("default", "thesis")
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
@@ -76,7 +80,7 @@ class RunConfig:
     steps: int = 500_000
     envs: int = 2
     world: str = "primitives"
-    rules: str = "default"  # the environment's reward and endings: env.ENV_PRESETS
+    rules: str = "default"  # the environment's reward and endings: env_config.ENV_PRESETS
     eval_every: int = 25_000
     eval_worlds: int = 20  # unseen worlds per kind in every evaluation (0: no evaluation)
     eval_spawns: int = 2
@@ -129,46 +133,14 @@ def _make_worker_env(world: str, config: EnvConfig) -> MavExploreEnv:
     return _make_env(world, config)
 
 
-def load_checkpoint(folder: Path) -> dict:
-    """The checkpoint.pt of a run folder; ValueError saying why it cannot be used (missing, not a checkpoint)."""
-    path = Path(folder) / "checkpoint.pt"
-    if not path.is_file():
-        raise ValueError(f"'{folder}' holds no checkpoint.pt: it is not a run folder of mav-explore train")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # torch raises many kinds (pickle, zip, EOF) for a file it did not write
-        raise ValueError(f"'{path}' is not a checkpoint that mav-explore train wrote ({type(exc).__name__})") from exc
-    if not isinstance(state, dict) or not {"learner", "run"} <= set(state):
-        raise ValueError(f"'{path}' is not a checkpoint that mav-explore train wrote (no learner and run state)")
-    return state
-
-
 def saved_run_config(saved: dict) -> RunConfig:
-    """The RunConfig a checkpoint holds, with the environment rules it trained under (env.saved_env_changes);
+    """The RunConfig a checkpoint holds, with the environment rules it trained under (env_config.saved_env_changes);
     runs from before the rules were a setting trained under the thesis' rules, and their evaluation worlds (a
     list) are replaced by the current evaluation."""
     known = {f.name for f in dataclasses.fields(RunConfig)}
     kept = {k: v for k, v in saved.items() if k in known and not (k == "eval_worlds" and not isinstance(v, int))}
     kept = {"rules": "thesis", **kept}
     return RunConfig(**{**kept, "env_changes": saved_env_changes(kept["rules"], saved)})
-
-
-def write_atomically(path: Path, save) -> None:
-    """save(temporary path), then rename over `path`: a reader never sees half a file."""
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    save(temporary)
-    os.replace(temporary, path)
-
-
-def policy_checkpoint(learner: DQNLearner, no_reverse: bool = False, trail_steps: int = 0,
-                      no_revisit_steps: int = 0) -> dict:
-    """What a policy server needs: the online network, its config and input shape (a few MB), whether it was
-    trained with the move back masked (EnvConfig.no_reverse) and with the moves back to its last poses masked
-    (EnvConfig.no_revisit_steps), so that a mission masks them too, and the poses of its path trail
-    (EnvConfig.trail_steps), so that a server draws the same frames."""
-    return {"format": "mav_explore_dqn/1", "config": dataclasses.asdict(learner.config), "shape": learner.shape,
-            "online": learner.online.state_dict(), "steps": learner.steps, "no_reverse": bool(no_reverse),
-            "trail_steps": int(trail_steps), "no_revisit_steps": int(no_revisit_steps)}
 
 
 class Trainer:
@@ -221,10 +193,10 @@ class Trainer:
                  "episodes": self.episodes, "evaluations": self.evaluations, "best_policy": self.best_policy}
         if self.run_config.save_replay:
             state["replay"] = self.replay.state_dict()
-        write_atomically(self.out / "checkpoint.pt", lambda p: torch.save(state, p))
-        write_atomically(self.out / "model.pt", lambda p: torch.save(self.policy(), p))
+        save(self.out / CHECKPOINT_FILE, state)
+        save(self.out / MODEL_FILE, self.policy())
         if self.best_policy is not None:  # written with the evaluations that chose it, so a resume agrees with it
-            write_atomically(self.out / "best_model.pt", lambda p: torch.save(self.best_policy, p))
+            save(self.out / BEST_MODEL_FILE, self.best_policy)
         write_atomically(self.out / "evaluations.json",
                          lambda p: p.write_text(json.dumps(self.evaluations, indent=1)))
 
@@ -244,13 +216,13 @@ class Trainer:
         kinds = evaluation.kinds_of(run.world)
         episodes = evaluation.eval_episodes(kinds, run.eval_worlds, run.eval_spawns)
         results = evaluation.run_episodes(evaluation.greedy_factory(self.learner), episodes, run.env_config)
-        summary = evaluation.summarise(results)
+        summary = reports.summarise(results)
         entry = {"step": self.learner.steps, "mean_final_coverage": summary["all"]["mean"], "summary": summary,
                  "final_coverage": [round(r["final_coverage"], 4) for r in results]}
         if run.validation_worlds:
             validation = evaluation.eval_episodes(kinds, run.validation_worlds, run.eval_spawns,
                                                   base=evaluation.VALIDATION_SEED_BASE)
-            entry["validation"] = evaluation.summarise(evaluation.run_episodes(
+            entry["validation"] = reports.summarise(evaluation.run_episodes(
                 evaluation.greedy_factory(self.learner), validation, run.env_config))["all"]
             best = self.best()
             if best is None or entry["validation"]["mean"] > best["validation"]["mean"]:
@@ -258,16 +230,14 @@ class Trainer:
         self.evaluations.append(entry)
         for kind, block in summary.items():
             self.writer().add_scalar(f"eval/final_coverage_{kind}", block["mean"], self.learner.steps)
-        from mav_explore_cli import plots
-        plots.coverage_plot({f"{r['world']} spawn {r['spawn'] - evaluation.EVAL_SEED_BASE}": np.array(r["coverage"])
-                             for r in results[:8]}, self.out / "eval_coverage.png",
-                            title=f"Greedy evaluation at {self.learner.steps:,} steps (first 8 of {len(results)})")
+        reports.coverage_plot({f"{r['world']} spawn {r['spawn'] - evaluation.EVAL_SEED_BASE}": np.array(r["coverage"])
+                               for r in results[:8]}, self.out / "eval_coverage.png",
+                              title=f"Greedy evaluation at {self.learner.steps:,} steps (first 8 of {len(results)})")
         return entry
 
     def demonstrate(self) -> None:
         """The teacher's `demo_steps` steps into the replay (flagged), then `demo_pretrain_updates` updates on
         them alone (see the module docstring)."""
-        from mav_explore_rl.teacher import FrontierTeacher
         run, actor = self.run_config, self.run_config.envs
         channels = run.env_config.frame_channels
         env = _make_env(run.world, run.env_config)

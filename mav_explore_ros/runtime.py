@@ -116,10 +116,12 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
               own_signals: bool = False) -> int:
     """Build a node and spin it until SIGINT/SIGTERM or shutdown; always destroy it and shut rclpy down.
 
-    rclpy's default signal handlers turn both signals into a shutdown that ends spin() (or whatever the node was
-    doing while it was being built). With `own_signals`, the signals only ask to stop (`stop_requested()`), so
-    that a callback that waits on another rclpy context is not torn apart mid-call; while the node is still being
-    built (imports included), a signal ends the building at once, as rclpy's handlers do, unless the node drains.
+    The signals only ask to stop (`stop_requested()`): spinning ends after the callback that runs, then the node
+    is destroyed, and only then is rclpy shut down. rclpy's own handlers shut the context down at once, under a
+    callback that was still publishing ("Failed to publish: publisher's context is invalid" from a mapper_node
+    stepping when Ctrl-C came), or tear apart a callback that waits on another rclpy context. While the node is
+    still being built (imports included), a signal ends the building at once, unless the node drains.
+    (`own_signals` is kept for the callers that ask for this explicitly; every node has it now.)
     With `drain_s` as well, the node goes on taking what has already arrived (a recorder's last messages) until
     its `activity()` count has not changed for drain_s seconds, within DRAIN_LIMIT_S in all, then exits. A node
     with a `finish()` method ends what it serves on a signal (an action's goal, whose client then gets a result):
@@ -130,7 +132,6 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
     the process with exit code 2 and its message on stderr; otherwise the exit code is the node's `exit_code`
     (default 0).
     """
-    own_signals = own_signals or drain_s > 0
     building = [True]
 
     def on_signal(*_) -> None:
@@ -149,29 +150,25 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None, drain_
     use_own_prefix()
     node = None
     try:
-        _init_ros(sys.argv if args is None else args,
-                  SignalHandlerOptions.NO if own_signals else SignalHandlerOptions.ALL)
+        _init_ros(sys.argv if args is None else args, SignalHandlerOptions.NO)
         node = factory()
         refuse_undeclared_parameters(node)
         building[0] = False
-        if not own_signals:
-            rclpy.spin(node)
-        else:
-            executor = SingleThreadedExecutor()
-            executor.add_node(node)
-            while not _stop.is_set() and rclpy.ok():
-                executor.spin_once(timeout_sec=0.1)
-            if _stop.is_set() and hasattr(node, "finish"):
-                _finish(executor, node.finish())
-            if drain_s:
-                _drain(executor, node, drain_s)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not _stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+        if _stop.is_set() and hasattr(node, "finish"):
+            _finish(executor, node.finish())
+        if drain_s:
+            _drain(executor, node, drain_s)
     except StartupError as exc:
         return _refused(exc)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:
-        # A signal during construction shuts the context down under the node's feet: then it is an exit, not a
-        # failure, but what was raised is still said.
+        # A context shut down by someone else (rclpy.shutdown in a callback) under the node's feet: then it is an
+        # exit, not a failure, but what was raised is still said.
         if rclpy.ok():
             raise
         print(f"after shutdown: {type(exc).__name__}: {exc}", file=sys.stderr)

@@ -14,8 +14,8 @@ import yaml
 from conftest import wait_until
 
 from mav_explore_bag.definitions import complete_definition
+from mav_explore_bag.interface import is_recording
 from mav_explore_bag.reader import BagReader, check
-from mav_explore_bag.recorder_node import is_recording
 from mav_explore_bag.writer import BagWriter
 from mav_explore_cli.processes import ros2_run_path
 from mav_explore_mapper.client import MapperClient
@@ -157,7 +157,8 @@ def test_bag_info_doctor_and_export(mission, tmp_path):
     rows = (tmp_path / "mission.csv").read_text().splitlines()
     assert rows[0].startswith("time_s,episode_id,step_id,x,y,coverage") and len(rows) >= STEPS + 2
     pictures = ["coverage.png"] + sorted(p.name for p in tmp_path.glob("trajectory_episode_*.png"))
-    assert len(pictures) >= 3  # the mission's episodes, each drawn
+    # the mission's episode drawn; the fixture's warm-up resets are episodes without a step, not drawn
+    assert pictures == ["coverage.png", f"trajectory_episode_{mission['episode']}.png"], pictures
     for picture in pictures:
         assert (tmp_path / picture).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     unnamed = mav_explore("bag", "export", mission["bag"], "--output", tmp_path / "unnamed")
@@ -323,7 +324,8 @@ def test_splitting_by_size_gives_several_files_read_as_one_bag(tmp_path):
 
 
 def test_recorded_missions_become_the_environments_episodes(start_node, ros, tmp_path):
-    from mav_explore_rl.env import EnvConfig, MavExploreEnv
+    from mav_explore_rl.env import MavExploreEnv
+    from mav_explore_rl.env_config import EnvConfig
     from mav_explore_rl.offline import episodes_from_bag
     start_node("mapper_node", ["-p", "world:=rooms:seed=4"])
     recorder = start_node("recorder_node", ["-p", f"output:={tmp_path / 'bag'}", "-p",
@@ -485,7 +487,8 @@ def test_a_recorded_live_mission_gives_back_the_actions_that_were_sent(start_nod
     from mav_explore_mapper.interface import LOCKSTEP_QOS
     from mav_explore_mapper.worlds import make_world
     from mav_explore_mapper.ros_messages import step_output_from_message
-    from mav_explore_rl.env import EnvConfig, EpisodeRules
+    from mav_explore_rl.env_config import EnvConfig
+    from mav_explore_rl.episode_rules import EpisodeRules
     from mav_explore_rl.offline import episodes_from_bag
     width, height, corner_x, corner_y = LIVE_MAP
     mapper = start_node("mapper_node", ["-p", "mode:=live", "-p", f"live_width:={width}", "-p",

@@ -14,14 +14,16 @@ import numpy as np
 import pytest
 from conftest import MAPS, wait_until
 
-import mav_explore_rl  # noqa: F401  (registers MavExplore-v0)
-from mav_explore_mapper.client import MapperUnavailable
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
+from mav_explore_mapper.client import MapperUnavailable
 from mav_explore_mapper.commands import StepOutput
 from mav_explore_mapper.config import MapperConfig
-from mav_explore_rl.env import ENV_PRESETS, EnvConfig, EpisodeRules, MavExploreEnv, step_reward
+from mav_explore_planning.shield import RecentPositions, without_reverse
+import mav_explore_rl  # noqa: F401  (registers MavExplore-v0)
+from mav_explore_rl.env import MavExploreEnv
+from mav_explore_rl.env_config import ENV_PRESETS, EnvConfig
+from mav_explore_rl.episode_rules import EpisodeRules, step_reward
 from mav_explore_rl.preprocessing import FrameStack, colour_map, normalise_esdf, observation_frame, wall_level
-from mav_explore_rl.shield import RecentPositions, without_reverse
 
 UP, DOWN, RIGHT, LEFT = range(4)
 FAKE_MAPPER = [sys.executable, str(Path(__file__).with_name("fake_mapper.py"))]

@@ -11,14 +11,15 @@ import pytest
 import torch
 
 from mav_explore_cli.processes import ros2_run_path
-from mav_explore_mapper.simulation import SimulatedMapper
-from mav_explore_mapper.worlds import make_world
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 from mav_explore_mapper.config import MapperConfig
-from mav_explore_planning.evaluation import PREMATURE_M2, SHARED_MAPS, collision_rule, largest_unobserved_m2
+from mav_explore_mapper.simulation import SimulatedMapper
+from mav_explore_mapper.worlds import make_world
+from mav_explore_missions.evaluation import PREMATURE_M2, SHARED_MAPS, collision_rule, largest_unobserved_m2
 from mav_explore_planning.lattice import Move
-from mav_explore_rl.learner import DQNLearner, LearnerConfig
-from mav_explore_rl.training import policy_checkpoint
+from mav_explore_rl.checkpoints import policy_checkpoint
+from mav_explore_rl.learner import DQNLearner
+from mav_explore_rl.learner_config import LearnerConfig
 
 MAZE = SHARED_MAPS / "turtlebot4_maze" / "maze.yaml"
 EPISODE_KEYS = {"world", "seed", "coverage", "final_coverage", "steps_to_90", "distance_m", "collisions",
@@ -84,9 +85,9 @@ def test_an_end_as_complete_with_observable_space_left_is_premature(tmp_path, mo
     mapper = SimulatedMapper()
     mapper.reset(seed=0, world=make_world("rooms:seed=3"))
     assert largest_unobserved_m2(mapper) > 100.0  # one scan: most of the rooms are still to be seen
-    from mav_explore_planning import evaluation
-    from mav_explore_planning.agents import FrontierAgent
-    from mav_explore_planning.mission import MissionConfig
+    from mav_explore_missions import evaluation
+    from mav_explore_missions.agents import FrontierAgent
+    from mav_explore_missions.mission import MissionConfig
     monkeypatch.setattr(FrontierAgent, "act", lambda self, known_map, position: None)  # "nothing left" at once
     entry, _, _ = evaluation.run_episode(make_world("rooms:seed=3"), "frontier", "none", 0, MissionConfig())
     assert entry["end_reason"] == "no_reachable_frontier" and entry["premature_end"]
@@ -149,9 +150,9 @@ def test_a_world_that_cannot_be_loaded_fails_before_any_episode(tmp_path):
 
 
 def test_the_steps_flown_from_a_global_plan_are_recorded_and_drawn_in_their_own_colour(tmp_path):
-    from mav_explore_cli import plots
-    from mav_explore_planning import evaluation
-    from mav_explore_planning.mission import MissionConfig, MissionResult
+    from mav_explore_rl import reports
+    from mav_explore_missions import evaluation
+    from mav_explore_missions.mission import MissionConfig, MissionResult
     result = MissionResult(sources=["local", "best-position", "best-position", "local", "frontier", "home"])
     assert result.planned_segments() == [(2, 3, "best-position"), (5, 5, "frontier"), (6, 6, "home")]
     world = make_world("rooms:seed=3")
@@ -159,8 +160,8 @@ def test_the_steps_flown_from_a_global_plan_are_recorded_and_drawn_in_their_own_
     segments = entry["planned_segments"]
     assert segments and all(1 <= first <= last <= entry["steps"] for first, last, _ in segments)
     assert {kind for _, _, kind in segments} <= {"best-position", "frontier", "home"}
-    picture = plots.trajectory_plot(world, known.grid, known.origin, known.resolution, np.array(path),
-                                    tmp_path / "t.png", segments=segments)
+    picture = reports.trajectory_plot(world, known.grid, known.origin, known.resolution, np.array(path),
+                                      tmp_path / "t.png", segments=segments)
     assert picture.read_bytes()[:4] == b"\x89PNG"
 
 

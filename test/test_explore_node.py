@@ -10,9 +10,10 @@ import pytest
 import torch
 from conftest import wait_until
 
-from mav_explore_rl.env import EnvConfig
-from mav_explore_rl.learner import DQNLearner, LearnerConfig
-from mav_explore_rl.training import policy_checkpoint
+from mav_explore_rl.checkpoints import policy_checkpoint
+from mav_explore_rl.env_config import EnvConfig
+from mav_explore_rl.learner import DQNLearner
+from mav_explore_rl.learner_config import LearnerConfig
 
 TIMEOUT_S = 60.0
 

@@ -8,8 +8,8 @@ import time
 import pytest
 from conftest import wait_until
 
+from mav_explore_bag.interface import is_recording
 from mav_explore_bag.reader import BagReader
-from mav_explore_bag.recorder_node import is_recording
 from mav_explore_mapper.client import MapperClient
 from mav_explore_mapper.interface import LOCKSTEP_QOS
 

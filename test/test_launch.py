@@ -169,7 +169,7 @@ def stop_launch(launcher: NodeProcess) -> int:
 # The running arguments (small and inside tmp_path) and, for the parameter check, the arguments that start the
 # most nodes: every actor group of the learn file.
 SHIPPED = {
-    "mission.launch.xml": (["agent:=frontier"], []),
+    "mission.launch.xml": (["agent:=dqn"], []),  # the policy server runs for the dqn agent only
     "learn.launch.xml": (["actors:=1", "output:={tmp}/run"], ["actors:=4"]),
     "live.launch.xml": ([], []),
     "record.launch.xml": (["output:={tmp}/bag"], []),
@@ -205,7 +205,7 @@ def test_each_launch_file_runs_its_nodes_holding_the_parameters_it_gives(tmp_pat
 def test_the_learn_graph_moves_transitions_from_an_actor_namespace_to_the_trainer(tmp_path, ros):
     from mav_explore_msgs.msg import TransitionBatch
 
-    from mav_explore_rl.trainer_node import TRANSITIONS_QOS
+    from mav_explore_rl.interface import TRANSITIONS_QOS
     batches = []
     subscription = ros.create_subscription(TransitionBatch, "/transitions", batches.append, TRANSITIONS_QOS)
     launcher = start_launch(tmp_path, LAUNCH / "learn.launch.xml", ["actors:=1", f"output:={tmp_path}/run"])

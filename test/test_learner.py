@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from mav_explore_rl.learner import DQNLearner, LearnerConfig, refused_actions
+from mav_explore_rl.action_masks import refused_actions
+from mav_explore_rl.learner import DQNLearner
+from mav_explore_rl.learner_config import LearnerConfig
 from mav_explore_rl.replay import ReplayBuffer
 
 SIZE, FRAMES = 16, 2

@@ -13,16 +13,19 @@ import pytest
 import torch
 
 from conftest import MAPS, ros2_run_path
+from mav_explore_planning.shield import allowed_from_output, allowed_moves, mask_bits
 import mav_explore_rl
-from mav_explore_rl.env import ENV_PRESETS, MavExploreEnv
-from mav_explore_rl.evaluation import interval, random_factory, run_episodes, eval_episodes, summarise
-from mav_explore_rl.learner import DQNLearner, LearnerConfig, allowed_actions
+from mav_explore_rl.action_masks import allowed_actions
+from mav_explore_rl.checkpoints import load_checkpoint
+from mav_explore_rl.env import MavExploreEnv
+from mav_explore_rl.env_config import ENV_PRESETS
+from mav_explore_rl.evaluation import eval_episodes, random_factory, run_episodes
+from mav_explore_rl.learner import DQNLearner
 from mav_explore_rl.networks import network_input
-from mav_explore_rl.replay import ReplayBuffer
-from mav_explore_rl.shield import allowed_from_output, allowed_moves, mask_bits
 from mav_explore_rl.peers import load_peer
-from mav_explore_rl.training import RunConfig, Trainer, load_checkpoint, load_learner_config, preset_path, \
-    saved_run_config
+from mav_explore_rl.replay import ReplayBuffer
+from mav_explore_rl.reports import interval, summarise
+from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path, saved_run_config
 
 DEFAULT = load_learner_config(preset_path("default"))
 
@@ -264,8 +267,8 @@ def test_a_run_keeps_the_rules_it_trained_under_when_a_preset_changes(monkeypatc
 def test_the_mission_s_dqn_agent_never_flies_a_move_the_shield_masks():
     from mav_explore_mapper.simulation import SimulatedMapper
     from mav_explore_mapper.worlds import make_world
-    from mav_explore_planning.agents import SHIELD_CLEARANCE_M, DQNAgent
-    from mav_explore_rl.policy import load_policy, weights_bytes
+    from mav_explore_missions.agents import SHIELD_CLEARANCE_M, DQNAgent
+    from mav_explore_rl.checkpoints import load_policy, weights_bytes
     agent = DQNAgent(load_policy(weights_bytes(DQNLearner(DEFAULT, seed=4))))
     mapper = SimulatedMapper()
     output, move, masked = mapper.reset(4, make_world("rooms:seed=4")), None, 0
@@ -285,8 +288,8 @@ def test_the_mission_s_dqn_agent_masks_the_moves_back_to_its_last_poses_when_its
     from mav_explore_mapper.commands import ACTION_DIRECTIONS
     from mav_explore_mapper.simulation import SimulatedMapper
     from mav_explore_mapper.worlds import make_world
-    from mav_explore_planning.agents import SHIELD_CLEARANCE_M, DQNAgent
-    from mav_explore_rl.policy import load_policy, weights_bytes
+    from mav_explore_missions.agents import SHIELD_CLEARANCE_M, DQNAgent
+    from mav_explore_rl.checkpoints import load_policy, weights_bytes
     learner = DQNLearner(DEFAULT, seed=4)
 
     def revisits(no_revisit_steps: int) -> int:
@@ -316,9 +319,9 @@ def test_the_mission_s_dqn_agent_masks_the_moves_back_to_its_last_poses_when_its
 def test_the_shipped_model_is_served_under_the_rules_it_was_trained_with():
     """explore_node's agent asks policy_server_node, which does not know the robot's poses: its own
     no_revisit_steps must be the shipped model's, which the default rules are too."""
-    from mav_explore_planning.explore_node import NO_REVISIT_STEPS
-    from mav_explore_rl.env import EnvConfig
-    from mav_explore_rl.policy import load_policy
+    from mav_explore_missions.explore_node import NO_REVISIT_STEPS
+    from mav_explore_rl.env_config import EnvConfig
+    from mav_explore_rl.checkpoints import load_policy
     shipped = load_policy(Path(mav_explore_rl.__file__).parent / "models" / "dqn.pt")
     rules = EnvConfig()
     assert shipped.no_revisit_steps == NO_REVISIT_STEPS == rules.no_revisit_steps
@@ -331,8 +334,8 @@ def test_the_mission_s_dqn_agent_never_tries_again_a_move_refused_from_where_it_
     collisions in 3,000 steps). Remembered by place, each is refused once."""
     from mav_explore_mapper.simulation import SimulatedMapper
     from mav_explore_mapper.worlds import make_world
-    from mav_explore_planning.agents import DQNAgent
-    from mav_explore_rl.policy import load_policy
+    from mav_explore_missions.agents import DQNAgent
+    from mav_explore_rl.checkpoints import load_policy
     agent = DQNAgent(load_policy(Path(mav_explore_rl.__file__).parent / "models" / "dqn.pt"))
     mapper = SimulatedMapper()
     output, move, tried = mapper.reset(0, make_world(f"map:{MAPS}/aws_small_warehouse_002/map.yaml")), None, set()

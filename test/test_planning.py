@@ -8,15 +8,16 @@ import pytest
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 from mav_explore_mapper.commands import ACTION_DIRECTIONS
 from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.known_map import KnownMap
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, close_with_frame, make_world
+from mav_explore_missions.agents import FrontierAgent, RandomAgent
+from mav_explore_missions.mission import STEP_BUDGET, FlownMove, Mission, MissionConfig, SimulatedIO
 from mav_explore_planning import planners
-from mav_explore_planning.agents import FrontierAgent, RandomAgent
 from mav_explore_planning.frontiers import FrontierMemory, frontier_mask
 from mav_explore_planning.lattice import COMFORT_M, MoveLattice
-from mav_explore_planning.mission import STEP_BUDGET, FlownMove, Mission, MissionConfig, SimulatedIO
 from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, ONLY_BLACKLISTED_FRONTIERS, BestPositionPlanner, \
-    FrontierPlanner, KnownMap, planning_clearance
+    FrontierPlanner, planning_clearance
 
 RES = 0.2
 RADIUS = planning_clearance(MapperConfig())  # what the planners keep from known obstacles: 0.3 m
@@ -432,7 +433,7 @@ def test_a_move_flown_by_a_robots_controller_ends_at_its_goal_or_when_it_stops_s
 def explored_states():
     """(known map, origin, robot position) after 40, 80 and 120 random moves on a rooms world, the maze and a
     primitives world: frontiers at every distance within the window."""
-    from mav_explore_planning.evaluation import SHARED_MAPS
+    from mav_explore_missions.evaluation import SHARED_MAPS
     states = []
     for spec in ("rooms:seed=3", f"map:{SHARED_MAPS / 'turtlebot4_maze' / 'maze.yaml'}", "primitives:seed=4"):
         mapper, agent = SimulatedMapper(), RandomAgent(seed=2)

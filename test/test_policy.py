@@ -1,6 +1,6 @@
-"""The ROS-free core of the learner's graph (mav_explore_rl.policy), without processes: weights as bytes, the
-policy server's checks, frame stacks and masking, transition batches into the replay, the trainer's update ratio
-and the mapper driver."""
+"""The ROS-free core of the learner's graph (mav_explore_rl's checkpoints, transitions, stream_trainer,
+policy_server and driver), without processes: weights as bytes, the policy server's checks, frame stacks and
+masking, transition batches into the replay, the trainer's update ratio and the mapper driver."""
 from __future__ import annotations
 
 import dataclasses
@@ -11,11 +11,14 @@ import pytest
 import torch
 
 from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
-from mav_explore_rl.learner import LearnerConfig
-from mav_explore_rl.policy import (Driver, PolicyError, PolicyServer, StreamTrainer,
-                                   TransitionBatcher, TransitionFeeder, load_policy, weights_bytes)
+from mav_explore_rl.checkpoints import PolicyError, load_policy, weights_bytes
+from mav_explore_rl.driver import Driver
+from mav_explore_rl.learner_config import LearnerConfig
+from mav_explore_rl.policy_server import PolicyServer
 from mav_explore_rl.preprocessing import FrameStack, observation_frame
 from mav_explore_rl.replay import ReplayBuffer
+from mav_explore_rl.stream_trainer import StreamTrainer
+from mav_explore_rl.transitions import TransitionBatcher, TransitionFeeder
 
 # 128 x 128 pooled by 8 is 16 x 16: the small torso, fast on 2 cores.
 SMALL = LearnerConfig(hidden=16, pool=8, buffer_size=400, learning_starts=20, batch_size=8, train_freq=2,
@@ -158,7 +161,7 @@ def test_the_refused_move_is_never_chosen_again():
 def test_a_model_trained_without_the_move_back_is_served_without_it():
     """A model.pt of a no_reverse run says so, and the server never answers it with the move opposite to the
     last one unless that is the only move allowed; an older model (no key) is served with every move."""
-    from mav_explore_rl.training import policy_checkpoint
+    from mav_explore_rl.checkpoints import policy_checkpoint
     learner, rng = trainer(seed=2).learner, np.random.default_rng(5)
     buffer = io.BytesIO()
     torch.save(policy_checkpoint(learner, no_reverse=True), buffer)

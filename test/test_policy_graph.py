@@ -16,12 +16,13 @@ import pytest
 import torch
 from conftest import wait_until
 
-from mav_explore_rl.env import EnvConfig
-from mav_explore_rl.learner import LearnerConfig
-from mav_explore_rl.policy import (SendWindow, StreamTrainer, TransitionBatcher, TransitionFeeder, load_policy,
-                                   weights_bytes)
+from mav_explore_rl.checkpoints import load_policy, weights_bytes
+from mav_explore_rl.checkpoints import policy_checkpoint
+from mav_explore_rl.env_config import EnvConfig
+from mav_explore_rl.learner_config import LearnerConfig
 from mav_explore_rl.replay import ReplayBuffer
-from mav_explore_rl.training import policy_checkpoint
+from mav_explore_rl.stream_trainer import StreamTrainer
+from mav_explore_rl.transitions import SendWindow, TransitionBatcher, TransitionFeeder
 
 # 128 x 128 pooled by 8 is 16 x 16: the small torso, so that four processes train fast on 2 cores.
 SMALL = LearnerConfig(hidden=16, pool=8, buffer_size=1000, learning_starts=50, batch_size=8, train_freq=4,
@@ -137,7 +138,7 @@ def rosout_watcher(ros, owned, node_name: str):
 def weights_publisher(ros, owned):
     from mav_explore_msgs.msg import PolicyWeights
 
-    from mav_explore_rl.trainer_node import WEIGHTS_QOS
+    from mav_explore_rl.interface import WEIGHTS_QOS
     owned.append(ros.create_publisher(PolicyWeights, "policy_weights", WEIGHTS_QOS))
     return owned[-1]
 
@@ -193,7 +194,7 @@ def test_an_actor_waits_for_the_trainer_and_never_runs_more_than_its_limit_ahead
     and takes a restarted trainer as it finds it."""
     from mav_explore_msgs.msg import TrainerProgress, TransitionBatch
 
-    from mav_explore_rl.trainer_node import PROGRESS_QOS, TRANSITIONS_QOS
+    from mav_explore_rl.interface import PROGRESS_QOS, TRANSITIONS_QOS
     allowed = [-1]  # the highest sequence the progress published so far lets the actor send
     batches = []
 
@@ -230,7 +231,7 @@ def test_four_processes_learn_over_ros_lose_nothing_and_exit_cleanly(start_node,
     with code 0 on SIGINT, the trainer leaving a checkpoint as `mav-explore train` does."""
     from mav_explore_msgs.msg import PolicyWeights, TrainerProgress, TransitionBatch
 
-    from mav_explore_rl.trainer_node import PROGRESS_QOS, TRANSITIONS_QOS, WEIGHTS_QOS
+    from mav_explore_rl.interface import PROGRESS_QOS, TRANSITIONS_QOS, WEIGHTS_QOS
     batches, weights, progress = [], [], []
     transitions = ros.create_subscription(TransitionBatch, "transitions", batches.append, TRANSITIONS_QOS)
     owned.append(transitions)

@@ -156,7 +156,8 @@ def test_topics_nodes_and_parameters_as_ros2_shows_them(start_node, ros, mapper)
         command("service", "list", "--spin-time", "10"), command("action", "list", "--spin-time", "10"))
     assert services.returncode == 0 and "/reset" in services.stdout.split(), services.stderr
     assert services.stdout.split() == sorted(services.stdout.split())
-    assert "/mapper_node/get_parameters" not in services.stdout and "/_action/" not in services.stdout
+    # as `ros2 service list`: every node's parameter services, hidden names (the action's) only when asked
+    assert "/mapper_node/get_parameters" in services.stdout.split() and "/_action/" not in services.stdout
     assert actions.returncode == 0 and actions.stdout.split() == ["/explore"], actions.stderr
     assert listed.returncode == 0, listed.stderr
     assert "/step_result [mav_explore_msgs/msg/StepResult]" in listed.stdout.splitlines()
@@ -248,7 +249,7 @@ def test_names_not_on_the_graph_are_refused_with_those_that_are(mapper):
     assert "parameter 'wrld' of /mapper_node is not on the graph; the parameters of /mapper_node that are" in parameter.stderr
     assert "\n  world" in parameter.stderr
     assert "service '/rest' is not on the graph" in service.stderr and "\n  /reset" in service.stderr
-    assert "/mapper_node/get_parameters" not in service.stderr  # every node's parameter services are left out
+    assert "/mapper_node/get_parameters" not in service.stderr  # a misspelt service's suggestions leave them out
     assert "service '/reset' is of type mav_explore_msgs/srv/ResetEpisode, not std_srvs/srv/SetBool" in \
         wrong_type.stderr
     assert "action '/explore' is not on the graph; the actions that are:\n  (none)" in action.stderr

@@ -379,7 +379,7 @@ def test_the_shipped_layout_shows_the_mission_s_topics_and_real_step_result_fiel
     from mav_explore_msgs.msg import StepResult
 
     from mav_explore_mapper import interface
-    from mav_explore_planning.explore_node import MARKERS_TOPIC, PATH_TOPIC
+    from mav_explore_missions.interface import MARKERS_TOPIC, PATH_TOPIC
     layout = json.loads((REPO / "config" / "foxglove_layout.json").read_text())
     panels = layout["configById"]
 

@@ -5,7 +5,7 @@
   follows its plan and makes a new one when it is used up or a move collided.
 - `dqn`: a trained policy (a model.pt of `mav-explore train`), greedy, 0.5 m moves, the refused move masked
   (and the move back, for a model trained so);
-  through the policy server's own code (mav_explore_rl.policy.PolicyServer), so in-process decisions are the
+  through the policy server's own code (mav_explore_rl.policy_server.PolicyServer), so in-process decisions are the
   ones policy_server_node would give.
 
 Each agent sees every step's StepOutput (`observe`) and is asked for a move (`act`); `act` returns None when
@@ -20,6 +20,9 @@ from mav_explore_mapper.commands import StepOutput
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_planning.lattice import Move
 from mav_explore_planning.planners import FrontierPlanner
+from mav_explore_planning.shield import ALL_ALLOWED, RecentPositions, allowed_from_output
+from mav_explore_rl.checkpoints import PolicyError
+from mav_explore_rl.policy_server import PolicyServer
 
 AGENTS = ("random", "frontier", "dqn")
 DQN_MOVE_M = 0.5
@@ -27,7 +30,7 @@ DQN_MOVE_M = 0.5
 # 0.05 m), 5 cm more than in training (EnvConfig.shield_clearance, the planners' radius). Known walls are about a
 # voxel thicker than true ones, so a known clearance of 0.3-0.35 m is often a true one under the mapper's: at
 # 0.3 m, with the best-position planner on the suite, the policy's own moves collided 2.3 times per 100 steps, the
-# planner's 0.4 (README, fourth session of 2026-12-20).
+# planner's 0.4 (docs/decisions/0006-mission-shield-0.35.md).
 SHIELD_CLEARANCE_M = MapperConfig().robot_radius + MapperConfig().collision_margin
 
 
@@ -82,8 +85,7 @@ class FrontierAgent:
 
 def shielded_moves(output: StepOutput, shield: bool = True) -> np.ndarray:
     """The moves the DQN may choose after `output`: those its known submap does not show blocked
-    (mav_explore_rl.shield), or all four without the shield (the thesis' behaviour)."""
-    from mav_explore_rl.shield import ALL_ALLOWED, allowed_from_output
+    (mav_explore_planning.shield), or all four without the shield (the thesis' behaviour)."""
     return allowed_from_output(output, SHIELD_CLEARANCE_M) if shield else ALL_ALLOWED.copy()
 
 
@@ -117,7 +119,6 @@ class MissionMoves:
     (shield.RecentPositions, as its model was trained: EnvConfig.no_revisit_steps; 0: none)."""
 
     def __init__(self, no_revisit_steps: int = 0, shield: bool = True):
-        from mav_explore_rl.shield import RecentPositions
         self.shield = shield
         self.refused = RefusedMoves()
         self.recent = RecentPositions(no_revisit_steps)  # 0: it keeps none and masks nothing
@@ -136,9 +137,8 @@ class DQNAgent:
     name = "dqn"
 
     def __init__(self, policy, shield: bool = True):
-        """`policy`: a LoadedPolicy (mav_explore_rl.policy.load_policy), loaded once for many missions;
+        """`policy`: a LoadedPolicy (mav_explore_rl.checkpoints.load_policy), loaded once for many missions;
         `shield`: mask the moves the known map shows blocked (shielded_moves)."""
-        from mav_explore_rl.policy import PolicyServer
         self.server = PolicyServer.serving(policy)
         self.stopped = ""
         self._last_action, self._collision = -1, False
@@ -154,7 +154,6 @@ class DQNAgent:
         self._allowed = self.moves.observe(output, move)
 
     def act(self, known_map, position) -> Move:
-        from mav_explore_rl.policy import PolicyError
         answer = self.server.act(self._observation, self._last_action, self._collision, self._allowed)
         if answer.error:
             raise PolicyError(answer.error)

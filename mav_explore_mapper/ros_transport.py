@@ -1,58 +1,18 @@
-"""How the environment reaches the mapper: in-process (fast training) or over ROS (a running mapper_node).
-
-Both run the same mapper core and answer with the core's StepOutput, so the environment has one code path and a
-policy trained in-process meets the same observations over ROS. A submap describes itself (resolution, size,
-truncation); the environment's observation space is built for one such description (`config`), and an answer
-that does not fit it is refused naming the field and both values.
-"""
+"""The environment's mapper over ROS: a running mapper_node, stepped lockstep by step id (transports.py has the
+in-process one; both answer with the mapper core's StepOutput)."""
 from __future__ import annotations
 
-import math
 import os
 
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+from mav_explore_mapper.client import MapperClient, MapperUnavailable
 from mav_explore_mapper.commands import CommandError, StepOutput
 from mav_explore_mapper.config import MapperConfig
-from mav_explore_mapper.simulation import SimulatedMapper
-from mav_explore_mapper.worlds import World, make_world
-
-
-def check_submap(output: StepOutput, expected: MapperConfig, where: str) -> StepOutput:
-    """`output` if its submap is what `expected` describes; ValueError naming the field and both values."""
-    rows, cols = output.esdf.shape
-    for field, got, wanted in (("width", cols, expected.submap_size), ("height", rows, expected.submap_size),
-                               ("resolution", output.resolution, expected.resolution),
-                               ("max_distance", output.max_distance, expected.esdf_max_distance)):
-        if not math.isclose(got, wanted, rel_tol=1e-6):
-            raise ValueError(f"answer on {where}: submap {field} is {got:g}, the environment was built for "
-                             f"{wanted:g} (pass mapper_config matching the mapper_node's parameters)")
-    return output
-
-
-class LocalTransport:
-    """The mapper core in this process; worlds are built once per spec and kept."""
-
-    def __init__(self, mapper_config: MapperConfig | None = None):
-        self.mapper = SimulatedMapper(mapper_config)
-        self.config = self.mapper.config
-        self._worlds: dict[str, World] = {}
-
-    def reset(self, seed: int, world: str) -> StepOutput:
-        if world not in self._worlds:
-            self._worlds = {world: make_world(world, self.config.resolution)}  # keep one: worlds can be large
-        return self.mapper.reset(seed, self._worlds[world])
-
-    def step(self, action: int, magnitude: float = 0.0) -> StepOutput:
-        """`magnitude` 0: the configured move length."""
-        return self.mapper.step(action, magnitude)
-
-    def known_map(self):
-        """The whole known map (planners.KnownMap), for what plans on it: the teacher, the mission's hand-over."""
-        from mav_explore_planning.planners import KnownMap
-        grid, origin = self.mapper.known_map()
-        return KnownMap(grid, tuple(origin), self.config.resolution)
-
-    def close(self) -> None:
-        self._worlds.clear()
+from mav_explore_mapper.ros_messages import step_output_from_message
+from mav_explore_mapper.transports import check_submap
 
 
 class RosTransport:
@@ -79,11 +39,6 @@ class RosTransport:
 
     def connect(self):
         """The MapperClient of this transport's own context (made at the first call)."""
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
-
-        from mav_explore_mapper.client import MapperClient
         if self._context is None:
             self._context = rclpy.Context()
             rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
@@ -95,7 +50,6 @@ class RosTransport:
         return self.client
 
     def reset(self, seed: int, world: str) -> StepOutput:
-        from mav_explore_mapper.ros_messages import step_output_from_message
         client = self.connect()
         response = client.reset(seed=seed, world=world)
         if not response.success:
@@ -104,7 +58,6 @@ class RosTransport:
         return self._checked(response.initial, step_output_from_message, f"service '{client.reset_service}'")
 
     def step(self, action: int, magnitude: float = 0.0) -> StepOutput:
-        from mav_explore_mapper.ros_messages import step_output_from_message
         if self.client is None:
             raise CommandError("no episode: call reset first")
         result = self.client.step(action, magnitude)
@@ -119,7 +72,6 @@ class RosTransport:
     def call(self, service_type, name: str, request, timeout: float | None = None):
         """A service call from this transport's own context (its node spins while it waits): the answer, or
         MapperUnavailable naming the service."""
-        from mav_explore_mapper.client import MapperUnavailable
         client = self.connect()
         if name not in self._services:
             self._services[name] = self._node.create_client(service_type, name)

@@ -13,12 +13,13 @@ from mav_explore_mapper import raycast
 from mav_explore_mapper.cells import OCCUPIED, UNKNOWN
 from mav_explore_mapper.commands import ACTION_DIRECTIONS, move_length
 from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.known_map import KnownMap
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, make_world
-from mav_explore_planning.agents import make_agent
+from mav_explore_missions.agents import make_agent
+from mav_explore_missions.mission import Mission, MissionConfig, SimulatedIO
 from mav_explore_planning.lattice import SAMPLE_EVERY_M, Move, clearance_field
-from mav_explore_planning.mission import Mission, MissionConfig, SimulatedIO
-from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, KnownMap, make_planner, planning_clearance
+from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, make_planner, planning_clearance
 
 # The shared maps lie beside the repository; commands run from the repository root (as the Makefile does).
 SHARED_MAPS = (Path.cwd().parent / "shared" / "maps").resolve()

@@ -20,125 +20,34 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
-from geometry_msgs.msg import Point, PoseStamped
 from mav_explore_msgs.action import Explore
 from mav_explore_msgs.msg import PlannedSegment
-from mav_explore_msgs.srv import GetAction
 from nav_msgs.msg import Path
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.node import Node
-from std_msgs.msg import ColorRGBA, Header
+from rclpy.task import Future
+from std_msgs.msg import Header
 from std_srvs.srv import SetBool
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
-from mav_explore_mapper.client import MapperUnavailable
-from mav_explore_mapper.commands import CommandError, move_length
-from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper import interface as mapper_names
+from mav_explore_mapper.client import MapperUnavailable
+from mav_explore_mapper.commands import CommandError
+from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.interface import FRAME_ID
-from mav_explore_mapper.ros_messages import local_map_message, pose_message, step_output_from_message
-from mav_explore_planning.agents import AGENTS, DQN_MOVE_M, MissionMoves, make_agent
-from mav_explore_planning.frontiers import frontier_mask
-from mav_explore_planning.lattice import Move, moved
-from mav_explore_planning.mission import FlownMove, Mission, MissionConfig, SubmapMosaic
+from mav_explore_mapper.ros_transport import RosTransport
+from mav_explore_missions.agents import AGENTS, make_agent
+from mav_explore_missions.interface import EXPLORE_ACTION, MARKERS_TOPIC, PATH_TOPIC, PAUSE_SERVICE
+from mav_explore_missions.markers import mission_markers, path_message
+from mav_explore_missions.mission import Mission, MissionConfig
+from mav_explore_missions.ros_io import LiveMissionIO, RosMissionIO, ServerAgent
 from mav_explore_planning.planners import PLANNERS, make_planner, planning_clearance
-from mav_explore_rl.shield import mask_bits
+from mav_explore_rl.interface import GET_ACTION_SERVICE
 from mav_explore_ros.names import namespaced
 from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
 
-PATH_TOPIC, MARKERS_TOPIC, EXPLORE_ACTION, PAUSE_SERVICE = ("exploration_path", "exploration_markers", "explore",
-                                                            "pause_exploration")
 PUBLISH_EVERY = 10  # steps between path, marker and feedback publications
-SERVER_STARTUP_S = 60.0  # how long a mission's first get_action waits for policy_server_node
 NO_REVISIT_STEPS = 30  # the shipped model's (mav_explore_rl/models/dqn.json; EnvConfig's default)
-
-
-class ServerAgent:
-    """The dqn agent through policy_server_node: each answer's submap goes to `get_action` (the server keeps this
-    actor's frame stack) with the moves the mission allows (MissionMoves: the server does not know the robot's
-    poses, so `no_revisit_steps` is this node's parameter), the answer's action is the move."""
-    name = "dqn"
-
-    def __init__(self, transport, service: str, actor_id: int, no_revisit_steps: int = 0):
-        self.transport, self.service, self.actor_id = transport, service, actor_id
-        self.stopped = ""
-        self._asked = False
-        self.moves = MissionMoves(no_revisit_steps)
-
-    def observe(self, output, move: Move | None) -> None:
-        self._output, self._move = output, move
-        self._allowed = self.moves.observe(output, move)
-
-    def act(self, known_map, position) -> Move:
-        request = GetAction.Request(actor_id=self.actor_id, last_action=-1 if self._move is None else self._move.action,
-                                    collision=bool(self._output.collision) and self._move is not None,
-                                    allowed_moves=mask_bits(self._allowed))
-        request.submap = local_map_message(self._output, Header(frame_id=FRAME_ID))
-        # The first request waits longer: a policy server started beside this node may still be loading torch.
-        response = self.transport.call(GetAction, self.service, request,
-                                       None if self._asked else SERVER_STARTUP_S)
-        self._asked = True
-        if response.error:
-            raise ValueError(f"policy server '{self.service}': {response.error}")
-        return Move(int(response.action), DQN_MOVE_M)
-
-
-class RosMissionIO:
-    """mapper_node as a mission's mapper: its answers over ROS, its known map from their submaps."""
-
-    def __init__(self, transport, resolution: float):
-        self.transport, self.mosaic = transport, SubmapMosaic(resolution)
-
-    def start(self):
-        first = self.transport.reset(-1, "")  # a new episode of the mapper's world, its next seed
-        self.mosaic.paste(first)
-        return first
-
-    def step(self, action: int, magnitude: float):
-        output = self.transport.step(action, magnitude)
-        self.mosaic.paste(output)
-        return output
-
-    def known_map(self):
-        return self.mosaic.known_map()
-
-
-class LiveMissionIO(RosMissionIO):
-    """mapper_node in live mode: there is no reset (the mission starts from the mapper's newest answer, one per
-    scan), and a move is a goal the robot's own controller flies. The mapper answers every scan with the step id
-    of the last command, until the move is over (mission.FlownMove: within GOAL_TOLERANCE_M of its goal, or
-    stopped short for `settle_scans` answers)."""
-
-    GOAL_TOLERANCE_M = 0.05
-
-    def __init__(self, transport, resolution: float, settle_scans: int):
-        super().__init__(transport, resolution)
-        self.settle_scans = settle_scans
-
-    def start(self):
-        client = self.transport.connect()
-        client.wait_ready()
-        newest = client.newest_result()
-        client.next_step_id = int(newest.step_id) + 1
-        first = step_output_from_message(newest)
-        self.mosaic.paste(first)
-        self._position = first.pose[:2]
-        return first
-
-    def step(self, action: int, magnitude: float):
-        client = self.transport.connect()
-        # The mapper's goal is its pose when the command arrives plus the move: the newest pose it answered with.
-        move = FlownMove(self._position, action, move_length(self.transport.config, action, magnitude),
-                         self.GOAL_TOLERANCE_M, self.settle_scans)
-        step_id = client.send(action, magnitude)
-        while True:
-            output = step_output_from_message(client.wait_result(step_id))
-            self.mosaic.paste(output)
-            self._position = output.pose[:2]
-            answer = move.report(output)
-            if answer is not None:
-                return answer
 
 
 class ExploreNode(Node):
@@ -151,7 +60,7 @@ class ExploreNode(Node):
                                     "move counts as refused", 1, 1000)
         self.agent_name = declare(self, "agent", "dqn", f"local agent: {', '.join(AGENTS)} (dqn: policy_server_node)")
         self.policy_service = namespaced(declare(self, "policy_namespace", "",
-                                                 "namespace of policy_server_node (agent dqn)"), "get_action")
+                                                 "namespace of policy_server_node (agent dqn)"), GET_ACTION_SERVICE)
         self.planner_name = declare(self, "global_planner", "best-position",
                                     f"global planner: none, {', '.join(PLANNERS)}")
         self.max_steps = declare(self, "max_steps", 3000, "step budget of a mission whose goal gives none", 1, 10**7)
@@ -171,7 +80,6 @@ class ExploreNode(Node):
         if self.planner_name != "none" and self.planner_name not in PLANNERS:
             raise StartupError(f"parameter 'global_planner' must be none or one of {', '.join(PLANNERS)}, got "
                                f"'{self.planner_name}'")
-        from mav_explore_rl.transports import RosTransport
         self.config = MapperConfig()
         self.transport = RosTransport(mapper_namespace, timeout, mapper_config=self.config)
         self.transport.cancelled = stop_requested
@@ -231,7 +139,6 @@ class ExploreNode(Node):
             self.context.try_shutdown()
 
     async def _execute(self, goal_handle):
-        from rclpy.task import Future
         self._finished, self._executing = Future(), True
         try:
             self._begin(goal_handle, goal_handle.request)
@@ -329,39 +236,14 @@ class ExploreNode(Node):
     def _publish(self, mission: Mission) -> None:
         header = Header(stamp=self.get_clock().now().to_msg(), frame_id=FRAME_ID)
         r = mission.result
-        path = Path(header=header)
-        path.poses = [PoseStamped(header=header, pose=pose_message(x, y, 0.0)) for x, y in r.path]
-        self.path_pub.publish(path)
-        self.markers_pub.publish(self._markers(mission, header))
+        self.path_pub.publish(path_message(r.path, header))
+        self.markers_pub.publish(mission_markers(mission, self.io.known_map(), header))
         if self.goal_handle is not None:
             state = "paused" if self.paused else "local" if mission.plan is None else \
                 ("home" if mission.plan.kind == "home" else "global")
             self.goal_handle.publish_feedback(Explore.Feedback(
                 state=state, coverage=float(r.coverage[-1]), steps=r.steps, distance_m=r.distance_m,
                 collisions=r.collisions, planner_calls=r.planner_calls))
-
-    def _markers(self, mission: Mission, header: Header) -> MarkerArray:
-        known = self.io.known_map()
-        rows, cols = np.nonzero(frontier_mask(known.grid))
-        frontiers = Marker(header=header, ns="frontiers", id=0, type=Marker.CUBE_LIST, action=Marker.ADD)
-        frontiers.scale.x = frontiers.scale.y = frontiers.scale.z = known.resolution
-        frontiers.color = ColorRGBA(r=1.0, g=0.2, b=0.2, a=0.8)
-        frontiers.points = [Point(x=known.origin[0] + (c + 0.5) * known.resolution,
-                                  y=known.origin[1] + (r + 0.5) * known.resolution) for r, c in zip(rows, cols)]
-        plan = Marker(header=header, ns="plan", id=1, type=Marker.LINE_STRIP, action=Marker.ADD)
-        plan.scale.x = 0.05
-        plan.color = ColorRGBA(r=0.1, g=0.4, b=1.0, a=1.0)
-        flown = mission.plan or getattr(mission.agent, "plan", None)  # the global plan, or the frontier agent's
-        if flown is not None:
-            position = mission.position
-            points = [position]
-            for move in flown.moves:
-                position = moved(position, move)
-                points.append(position)
-            plan.points = [Point(x=float(x), y=float(y)) for x, y in points]
-        else:
-            plan.action = Marker.DELETE
-        return MarkerArray(markers=[frontiers, plan])
 
     def destroy_node(self) -> None:
         self._server.destroy()

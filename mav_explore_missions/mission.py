@@ -22,11 +22,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mav_explore_mapper.commands import ACTION_DIRECTIONS, StepOutput
+from mav_explore_mapper.known_map import KnownMap
 from mav_explore_mapper.simulation import SimulatedMapper
-from mav_explore_planning.agents import FrontierAgent
+from mav_explore_missions.agents import FrontierAgent
 from mav_explore_planning.lattice import Move
-from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, ONLY_BLACKLISTED_FRONTIERS, FrontierPlanner, \
-    KnownMap, Plan
+from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, ONLY_BLACKLISTED_FRONTIERS, FrontierPlanner, Plan
 
 STEP_BUDGET, DISTANCE_BUDGET = "step_budget", "distance_budget"
 

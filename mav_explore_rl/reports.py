@@ -1,4 +1,10 @@
-"""PNG pictures of what people look at: coverage over time and trajectories over a map."""
+"""What reports show, for training and the command line alike: the statistics of evaluated episodes (means with
+their intervals) and PNG pictures of what people look at (coverage over time, trajectories over a map, intervals,
+learning curves).
+
+The interval is a percentile bootstrap of the mean (10,000 resamples, seeded): world kinds have few episodes
+and skewed coverage, where a normal interval would be too narrow.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,6 +17,34 @@ import numpy as np  # noqa: E402
 
 from mav_explore_mapper.cells import FREE, OCCUPIED  # noqa: E402
 from mav_explore_mapper.worlds import World  # noqa: E402
+
+
+BOOTSTRAP_RESAMPLES = 10_000
+
+
+def interval(values, confidence: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
+    """(mean, low, high): the mean and its percentile-bootstrap interval."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.size < 2:
+        mean = float(values.mean()) if values.size else float("nan")
+        return mean, mean, mean
+    rng = np.random.default_rng(seed)
+    means = values[rng.integers(values.size, size=(BOOTSTRAP_RESAMPLES, values.size))].mean(axis=1)
+    tail = (1.0 - confidence) / 2.0
+    low, high = np.quantile(means, [tail, 1.0 - tail])
+    return float(values.mean()), float(low), float(high)
+
+
+def summarise(results: list[dict]) -> dict:
+    """Per world kind and over all: episodes, mean final coverage with its 95 % interval, collisions per 100
+    steps."""
+    def block(rows) -> dict:
+        mean, low, high = interval([r["final_coverage"] for r in rows])
+        steps = sum(r["steps"] for r in rows)
+        return {"episodes": len(rows), "mean": round(mean, 4), "low": round(low, 4), "high": round(high, 4),
+                "collisions_per_100_steps": round(100.0 * sum(r["collisions"] for r in rows) / max(steps, 1), 2)}
+    kinds = sorted({r["kind"] for r in results})
+    return {"all": block(results), **{kind: block([r for r in results if r["kind"] == kind]) for kind in kinds}}
 
 
 def _curves_plot(lines: dict[str, tuple], path: Path, xlabel: str, ylabel: str, title: str) -> Path:
