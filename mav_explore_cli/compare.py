@@ -16,6 +16,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from mav_explore_cli.threads import add_threads_option, use_threads
 from mav_explore_cli.train import env_change
 from mav_explore_rl import evaluation, reports
 from mav_explore_rl.checkpoints import load_checkpoint, load_policy
@@ -44,6 +45,7 @@ def add_parser(commands) -> None:
                              "shield, say)")
     parser.add_argument("--no-baselines", action="store_true", help="skip random and the frontier teacher")
     parser.add_argument("--out", type=Path, required=True, help="the JSON; the chart is written beside it (.png)")
+    add_threads_option(parser, "the trained policies decide with")
     parser.set_defaults(run=run)
 
 
@@ -77,6 +79,7 @@ def run(args) -> int:
     if unknown:
         print(f"mav-explore compare: unknown world kinds {unknown} (one of {', '.join(GENERATED_KINDS)})")
         return 2
+    use_threads(args.threads, "mav-explore compare")
     policies = {}
     try:
         shared_rules = env_rules(args.rules, dict(args.env))

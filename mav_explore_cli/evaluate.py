@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from mav_explore_cli.threads import add_threads_option, use_threads
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.worlds import WorldSpecError
 from mav_explore_missions import evaluation
@@ -40,8 +41,10 @@ def add_parser(commands) -> None:
     parser = commands.add_parser("evaluate", help="run exploration missions and measure coverage",
                                  description=__doc__)
     parser.add_argument("--agent", choices=("random", "frontier", "dqn"), required=True)
-    parser.add_argument("--model", type=Path, help="the dqn agent's model.pt (default: the shipped model)")
+    parser.add_argument("--model", type=Path, help="the dqn agent's model.pt or the run folder of mav-explore train "
+                        "holding it (default: the shipped model)")
     parser.add_argument("--global-planner", choices=("none", "best-position", "frontier"), default="none")
+    add_threads_option(parser, "the dqn agent decides with")
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--worlds", nargs="+", metavar="SPEC", help="world specs: primitives:seed=7, map:PATH.yaml")
     where.add_argument("--suite", choices=("default",))
@@ -92,14 +95,26 @@ def label(agent: str, planner: str, model: str | None = None) -> str:
     return name if planner == "none" else f"{name} + {planner}"
 
 
+def model_file(path: Path) -> Path:
+    """A model.pt as it is; a run folder (as `compare` takes) as its model.pt. Raises PolicyError for a folder
+    without one."""
+    if not path.is_dir():
+        return path
+    if not (path / "model.pt").is_file():
+        raise PolicyError(f"'{path}' is a folder without model.pt: give a model.pt or the run folder of "
+                          f"mav-explore train that holds it")
+    return path / "model.pt"
+
+
 def run(args) -> int:
     if args.episodes < 1 or args.max_steps < 1:
         print("mav-explore evaluate: --episodes and --max-steps must be >= 1")
         return 2
     model = policy = None
     if args.agent == "dqn":
-        model = args.model or DEFAULT_MODEL
+        use_threads(args.threads, "mav-explore evaluate")
         try:
+            model = model_file(args.model or DEFAULT_MODEL)
             policy = load_policy(model)  # once: a model that cannot serve fails before any episode, naming it
         except PolicyError as exc:
             print(f"mav-explore evaluate: {exc}")

@@ -14,10 +14,25 @@ COMMAND_MODULES = {"bag": "bag", "bench": "bench", "compare": "compare", "demo":
                    "learning-curve": "train", "results": "results", "train-autoencoder": "train_autoencoder"}
 
 
+class CommandParser(argparse.ArgumentParser):
+    """A parser that takes options only as spelt (a typo or a shortened option must not start a run) and reports
+    an option it does not know with its own usage: argparse leaves unknown options to the top parser, whose
+    usage lists the commands, not the options of the command that was given."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **{"allow_abbrev": False, **kwargs})
+
+    def parse_known_args(self, args=None, namespace=None):
+        namespace, extras = super().parse_known_args(args, namespace)
+        if extras:
+            self.error(f"unrecognized arguments: {' '.join(extras)}")
+        return namespace, extras
+
+
 def main(argv: list[str] | None = None) -> int:
     use_own_prefix()
     argv = sys.argv[1:] if argv is None else argv
-    parser = argparse.ArgumentParser(prog="mav-explore", description=__doc__)
+    parser = CommandParser(prog="mav-explore", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     chosen = [COMMAND_MODULES[argv[0]]] if argv and argv[0] in COMMAND_MODULES else COMMAND_MODULES.values()
     for module in dict.fromkeys(chosen):

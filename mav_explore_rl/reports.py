@@ -47,11 +47,15 @@ def summarise(results: list[dict]) -> dict:
     return {"all": block(results), **{kind: block([r for r in results if r["kind"] == kind]) for kind in kinds}}
 
 
-def _curves_plot(lines: dict[str, tuple], path: Path, xlabel: str, ylabel: str, title: str) -> Path:
-    """Lines of coverage (0..1) against steps, the legend beside the axes (where it hides no curve)."""
+def _curves_plot(lines: dict[str, tuple], path: Path, xlabel: str, ylabel: str, title: str,
+                 baselines: dict[str, tuple] | None = None) -> Path:
+    """Lines of coverage (0..1) against steps, baselines dashed and grey, the legend beside the axes (where it
+    hides no curve)."""
     fig, ax = plt.subplots(figsize=(9, 4), layout="constrained")
     for label, (steps, values) in lines.items():
         ax.plot(steps, values, label=label)
+    for label, (steps, values) in (baselines or {}).items():
+        ax.plot(steps, values, label=label, linestyle="--", color="grey")
     ax.set(xlabel=xlabel, ylabel=ylabel, title=title, ylim=(0, 1))
     ax.grid(alpha=0.3)
     fig.legend(loc="outside right upper")
@@ -60,10 +64,13 @@ def _curves_plot(lines: dict[str, tuple], path: Path, xlabel: str, ylabel: str, 
     return path
 
 
-def coverage_plot(curves: dict[str, np.ndarray], path: Path, title: str = "Coverage") -> Path:
-    """One line per run: coverage (observed share of the observable free space) against steps."""
-    return _curves_plot({label: (np.arange(len(c)), c) for label, c in curves.items()}, path, "step", "coverage",
-                        title)
+def coverage_plot(curves: dict[str, np.ndarray], path: Path, title: str = "Coverage",
+                  baselines: dict[str, np.ndarray] | None = None) -> Path:
+    """One line per run: coverage (observed share of the observable free space) against steps; baselines (what a
+    run is judged against) dashed."""
+    def steps_and_values(lines):
+        return {label: (np.arange(len(c)), c) for label, c in (lines or {}).items()}
+    return _curves_plot(steps_and_values(curves), path, "step", "coverage", title, steps_and_values(baselines))
 
 
 def _extent(shape: tuple[int, int], origin: tuple[float, float], resolution: float) -> tuple[float, ...]:
