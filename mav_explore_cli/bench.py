@@ -8,6 +8,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from mav_explore_bag.reader import BagReader
@@ -24,6 +26,7 @@ from mav_explore_cli.processes import mapper_session
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import make_world
 import mav_explore_rl  # noqa: F401  (registers MavExplore-v0 with Gymnasium)
+from mav_explore_rl.checkpoints import DEFAULT_MODEL, load_policy
 from mav_explore_rl.denoiser import DEFAULT_CHECKPOINT
 from mav_explore_rl.env import MavExploreEnv
 from mav_explore_rl.env_config import EnvConfig
@@ -106,12 +109,20 @@ def _env_steps_per_s(env, steps: int, label: str) -> float:
     return steps / (time.perf_counter() - start)
 
 
+# The default rules less one rule each: what a rule costs is the step rate it gives back (DESIGN.md, Speed rules).
+RULES_LEFT_OUT = {"no_shaping": {"frontier_shaping": 0.0}, "no_trail": {"trail_steps": 0},
+                  "no_shield": {"shield": False}, "no_revisit": {"no_revisit_steps": 0}}
+
+
 def env_local(steps: int) -> dict:
-    """One in-process environment with its preprocessing: threshold only, and with the shipped auto-encoder."""
+    """One in-process environment with its preprocessing: threshold only, and with the shipped auto-encoder;
+    threshold only less each rule in turn."""
     results = {}
-    for key, denoiser, count in (("env_local_steps_per_s", None, steps),
-                                 ("env_local_ae_steps_per_s", str(DEFAULT_CHECKPOINT), steps // 5)):
-        env = MavExploreEnv(denoiser=denoiser)
+    runs = [("env_local_steps_per_s", None, steps, {}),
+            ("env_local_ae_steps_per_s", str(DEFAULT_CHECKPOINT), steps // 5, {})]
+    runs += [(f"env_local_steps_per_s_{name}", None, steps, changes) for name, changes in RULES_LEFT_OUT.items()]
+    for key, denoiser, count, changes in runs:
+        env = MavExploreEnv(denoiser=denoiser, **changes)
         rate = statistics.median(_env_steps_per_s(env, count, f"{key} {k + 1}") for k in range(ROUNDS))
         results[key] = round(rate, 1)
     return results
@@ -203,6 +214,57 @@ def learner(steps: int) -> dict:
             "replay_bytes_per_transition": round(stored / 1e6, 1)}
 
 
+# A neighbour as a mission's decisions are: batch-1 greedy decisions of the shipped model on one torch thread,
+# back to back, until stopped or `seconds` have passed.
+BUSY_NEIGHBOUR = """
+import sys, time, numpy as np, torch
+from mav_explore_rl.checkpoints import DEFAULT_MODEL, load_policy
+torch.set_num_threads(1)
+policy = load_policy(DEFAULT_MODEL)
+frame = np.zeros((1,) + policy.shape + policy.shape[-1:], dtype=np.uint8)
+print("busy", flush=True)
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    policy.learner.act(frame, [0], [False], greedy=True)
+"""
+NEIGHBOURS, NEIGHBOUR_LIMIT_S = 2, 300.0
+
+
+def decisions_beside_torch(steps: int) -> dict:
+    """The shipped model's batch-1 greedy decision with two other torch processes busy beside it (three missions
+    at once): on one torch thread, the default of every decision path, and on torch's default threads."""
+    policy = load_policy(DEFAULT_MODEL)
+    shape = (16, 1) + policy.shape + policy.shape[-1:]  # 16 observations of one stack each
+    frames = (np.random.default_rng(0).random(shape) < 0.3).astype(np.uint8) * 255
+    default_threads = torch.get_num_threads()
+    neighbours = [subprocess.Popen([sys.executable, "-c", BUSY_NEIGHBOUR, str(NEIGHBOUR_LIMIT_S)],
+                                   stdout=subprocess.PIPE, text=True) for _ in range(NEIGHBOURS)]
+    try:
+        for neighbour in neighbours:  # each says when it is busy (torch imported, the network built)
+            if neighbour.stdout.readline().strip() != "busy":
+                raise RuntimeError(f"bench: a busy neighbour (pid {neighbour.pid}) ended before it was busy")
+        results = {}
+        # torch's default threads make a decision tens of times slower here: fewer of those tell the same
+        for threads, count in ((1, steps), (default_threads, max(10, steps // 5))):
+            torch.set_num_threads(threads)
+            ms = np.empty(count)
+            for i in tqdm(range(count + 20), desc=f"decisions beside torch, {threads} thread(s)", leave=False):
+                start = time.perf_counter_ns()
+                policy.learner.act(frames[i % 16], [0], [False], greedy=True)
+                if i >= 20:  # the first ones warm torch's caches
+                    ms[i - 20] = (time.perf_counter_ns() - start) / 1e6
+            results[threads] = ms
+    finally:
+        for neighbour in neighbours:
+            neighbour.terminate()
+            neighbour.wait(timeout=10)
+        torch.set_num_threads(default_threads)
+    return {"decision_ms_p50_beside_two_torch_processes": round(float(np.percentile(results[1], 50)), 3),
+            "decision_ms_p99_beside_two_torch_processes": round(float(np.percentile(results[1], 99)), 3),
+            f"decision_ms_p50_beside_two_torch_processes_{default_threads}_threads":
+                round(float(np.percentile(results[default_threads], 50)), 3)}
+
+
 def training(steps: int) -> dict:
     """`mav-explore train --preset thesis` (train frequency 10, batch 32), learning included, 2 environments, with
     the chosen input (the two views) and the default rules (the shield)."""
@@ -225,7 +287,8 @@ BENCHMARKS = {"mapper_core": (mapper_core, 5000), "mapper_scaling": (mapper_scal
               "ros_lockstep": (ros_lockstep, 3000), "env_local": (env_local, 5000),
               "env_vector": (env_vector, 2000), "recorder": (recorder, 3000), "learner": (learner, 300),
               "training": (training, 4000), "policy_ros": (policy_ros, 1000), "ros_training": (ros_training, 2000),
-              "planning": (planning, 100)}
+              "planning": (planning, 100),
+              "decisions_beside_torch": (decisions_beside_torch, 500)}
 
 
 def machine() -> dict:

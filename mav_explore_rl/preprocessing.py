@@ -18,8 +18,8 @@ from __future__ import annotations
 
 from typing import Callable
 
-import cv2
 import numpy as np
+from numba import njit
 
 from mav_explore_mapper.cells import UNKNOWN
 
@@ -59,20 +59,36 @@ def wall_cells(normalised: np.ndarray, known: np.ndarray, wall_threshold: float 
 
 
 def observation_frame(esdf: np.ndarray, occupancy: np.ndarray, max_distance: float,
-                      wall_threshold: float = DEFAULT_WALL_THRESHOLD, denoiser: DenoiseFn | None = None) -> np.ndarray:
-    """(2, H, W) uint8: channel 0 the known mask, channel 1 the walls; 255 where set."""
+                      wall_threshold: float = DEFAULT_WALL_THRESHOLD, denoiser: DenoiseFn | None = None,
+                      out: np.ndarray | None = None) -> np.ndarray:
+    """(2, H, W) uint8: channel 0 the known mask, channel 1 the walls; 255 where set (written into `out`, when
+    given)."""
     masked, known = denoiser_input(esdf, occupancy, max_distance)
     normalised = masked if denoiser is None else denoiser(masked, known)
     walls = wall_cells(normalised, known, wall_threshold)
-    frame = np.empty((2,) + esdf.shape, dtype=np.uint8)
-    np.multiply(known, 255, out=frame[0], casting="unsafe")
-    np.multiply(walls, 255, out=frame[1], casting="unsafe")
+    frame = np.empty((2,) + esdf.shape, dtype=np.uint8) if out is None else out
+    # True (1) negated in uint8 is 255: one pass, where multiplying by 255 went through a cast
+    np.negative(known.view(np.uint8), out=frame[0])
+    np.negative(walls.view(np.uint8), out=frame[1])
     return frame
 
 
 # Each pose is drawn as its 3 x 3 cells (0.6 m at 0.2 m: the robot's size), so that the 0.5 m steps join up in
 # the full-resolution centre view.
-_FOOTPRINT = np.ones((3, 3), dtype=np.uint8)
+_FOOTPRINT_REACH = 1
+
+
+@njit(cache=True)
+def _draw_trail(cells, out):
+    """255 on the footprints of the (row, column) `cells` that lie in the window, the rest of `out` 0."""
+    size = out.shape[0]
+    out[:] = 0
+    for k in range(cells.shape[0]):
+        row, col = cells[k, 0], cells[k, 1]
+        if 0 <= row < size and 0 <= col < size:
+            for r in range(max(row - _FOOTPRINT_REACH, 0), min(row + _FOOTPRINT_REACH + 1, size)):
+                for c in range(max(col - _FOOTPRINT_REACH, 0), min(col + _FOOTPRINT_REACH + 1, size)):
+                    out[r, c] = 255
 
 
 class PathTrail:
@@ -93,18 +109,18 @@ class PathTrail:
     def reset(self) -> None:
         self._count = self._next = 0
 
-    def frame(self, origin: tuple[float, float], resolution: float) -> np.ndarray:
-        """(H, W) uint8, 255 on the trail, after adding the window whose corner is `origin` (x, y)."""
+    def frame(self, origin: tuple[float, float], resolution: float, out: np.ndarray | None = None) -> np.ndarray:
+        """(H, W) uint8, 255 on the trail, after adding the window whose corner is `origin` (x, y) (written into
+        `out`, when given)."""
         self._corners[self._next] = origin
         self._next = (self._next + 1) % self.steps
         self._count = min(self._count + 1, self.steps)
         offsets = np.rint((self._corners[:self._count] - self._corners[self._next - 1]) / resolution).astype(np.int64)
         # The robot sits in cell (size // 2, size // 2) of every window: (row, column) = its centre + (dy, dx).
         cells = self.size // 2 + offsets[:, ::-1]
-        inside = np.all((cells >= 0) & (cells < self.size), axis=1)
-        image = np.zeros((self.size, self.size), dtype=np.uint8)
-        image[cells[inside, 0], cells[inside, 1]] = 255
-        return cv2.dilate(image, _FOOTPRINT)
+        image = np.empty((self.size, self.size), dtype=np.uint8) if out is None else out
+        _draw_trail(cells, image)
+        return image
 
 
 class FrameStack:
@@ -149,6 +165,7 @@ class ObservationStack:
         self.channels = frame_channels(trail_steps)
         self.wall_threshold, self.denoiser = wall_threshold, denoiser
         self._stack = FrameStack(frames, (self.channels, size, size))
+        self._frame_buffer = np.empty((self.channels, size, size), dtype=np.uint8)  # pushed: copied into the stack
         self._trail = PathTrail(trail_steps, size) if trail_steps else None
 
     def reset(self, esdf: np.ndarray, occupancy: np.ndarray, max_distance: float,
@@ -167,10 +184,12 @@ class ObservationStack:
         return self._stack.observation()
 
     def _frame(self, esdf, occupancy, max_distance, origin, resolution) -> np.ndarray:
-        frame = observation_frame(esdf, occupancy, max_distance, self.wall_threshold, self.denoiser)
+        frame = self._frame_buffer
+        observation_frame(esdf, occupancy, max_distance, self.wall_threshold, self.denoiser, out=frame[:2])
         if self._trail is None:
             return frame
         if origin is None or not resolution > 0:
             raise ValueError("this observation shows the robot's path: every submap's origin and resolution are "
                              "needed")
-        return np.concatenate([frame, self._trail.frame(origin, resolution)[None]])
+        self._trail.frame(origin, resolution, out=frame[2])
+        return frame
