@@ -5,8 +5,9 @@ atomically (<out>/checkpoint.pt: weights, optimiser, step counters, RNG states a
 policy alone, for policy_server_node and `mav-explore evaluate`).
 
 --resume DIR continues a run with its step counter and schedules. The replay buffer itself is not checkpointed
-(it is refilled for learning_starts steps after a resume) unless --save-replay. Ctrl-C (SIGINT) or SIGTERM writes
-a final checkpoint and exits cleanly. A run folder that already holds a run is refused unless --resume continues
+(it is refilled for learning_starts steps after a resume) unless --save-replay. The checkpoint and model are
+written before the final evaluation. Ctrl-C (SIGINT) or SIGTERM at any point writes a final checkpoint and exits
+with code 130 (0: a finished run). A run folder that already holds a run is refused unless --resume continues
 it or --overwrite replaces it; a mistake in the options is refused before anything is written (exit code 2).
 """
 from __future__ import annotations
@@ -16,6 +17,9 @@ import json
 import shutil
 from pathlib import Path
 
+from tqdm import tqdm
+
+from mav_explore_cli.threads import add_threads_option, use_threads
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.worlds import WorldSpecError, make_world
 from mav_explore_rl import evaluation, reports
@@ -23,16 +27,27 @@ from mav_explore_rl.checkpoints import load_checkpoint
 from mav_explore_rl.env_config import MIXTURES, parse_env_change
 from mav_explore_rl.peers import train_peer
 from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path, saved_run_config
+from mav_explore_ros.settings import add_options, given_settings, settings_of
 
 # What a run writes into its folder (training.Trainer; learning-curve's picture by default): --overwrite removes
 # these, and only in a folder that holds one of the RUN_MARKERS (pictures alone do not make a folder a run's).
 RUN_OUTPUTS = ("checkpoint.pt", "model.pt", "best_model.pt", "model.zip", "evaluations.json", "eval_coverage.png",
                "learning_curve.png", "tensorboard")
+# Exit code of a run ended by Ctrl-C (SIGINT) or SIGTERM, its checkpoint written: 128 + SIGINT, as shells report
+# a command that Ctrl-C ended, so a script can tell it from a finished run (0) and from a refused start (2).
+INTERRUPTED_EXIT_CODE = 130
 RUN_MARKERS = ("checkpoint.pt", "model.pt", "model.zip", "evaluations.json", "tensorboard")
 
 
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Every option's default in --help, and the description's paragraphs as they are written."""
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every option's default in --help (the settings' options say theirs already), and the description's
+    paragraphs as they are written."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "(default:" in text or action.default is argparse.SUPPRESS or not action.option_strings:
+            return text
+        return text + " (default: %(default)s)"
 
 
 def whole_number(low: int):
@@ -46,6 +61,16 @@ def whole_number(low: int):
             raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
         return value
     return parse
+
+
+def refuse_below_range(parser: argparse.ArgumentParser, config_class) -> None:
+    """The options of `config_class`'s settings with a lower bound refuse a value below it as argparse refuses
+    any bad value: exit code 2 and a message naming the option ("argument --envs: must be >= 1, got 0")."""
+    settings = settings_of(config_class)
+    for action in parser._actions:
+        spec = settings.get(action.dest)
+        if spec is not None and spec.metadata["low"] is not None and type(spec.default) is int:
+            action.type = whole_number(spec.metadata["low"])
 
 
 def env_change(text: str):
@@ -65,48 +90,22 @@ def add_parser(commands) -> None:
     parser.add_argument("--preset", choices=("default", "thesis"), default="default",
                         help="config/trainer_<preset>.yaml (thesis: its Table 3.1)")
     parser.add_argument("--config", type=Path, help="a trainer YAML of your own instead of the preset")
-    parser.add_argument("--steps", type=whole_number(1), default=500_000,
-                        help="environment steps in all (over every env)")
-    parser.add_argument("--envs", type=whole_number(1), default=2,
-                        help="environments stepped together (one batched decision)")
-    parser.add_argument("--vector", choices=("sync", "async"), default="sync",
-                        help="step the environments in this process (fastest on 2 cores) or one process each")
+    add_options(parser, RunConfig, skip=("rules", "progress"))
+    add_threads_option(parser, "for the learner's decisions and updates (the environments step in between)")
+    refuse_below_range(parser, RunConfig)
+    parser.add_argument("--rules", choices=settings_of(RunConfig)["rules"].metadata["choices"],
+                        help="the environment's reward and endings (default: the preset's name)")
     parser.add_argument("--observation", choices=("thesis", "extended"), help="overrides the preset's")
     parser.add_argument("--buffer-size", type=whole_number(1), help="overrides the preset's replay capacity")
-    parser.add_argument("--world", default="primitives",
-                        help="training worlds: a kind (primitives, rooms, maze, forest) or a mixture (mixed: "
-                             "primitives or rooms; any: every kind) draws a new one every episode (every 10,000 "
-                             "steps under --rules thesis); or one world spec (rooms:seed=3, map:PATH.yaml)")
-    parser.add_argument("--eval-every", type=whole_number(0), default=25_000,
-                        help="environment steps between greedy evaluations (0: none)")
-    parser.add_argument("--eval-worlds", type=whole_number(0), default=20,
-                        help="unseen worlds per world kind in each evaluation (0: no evaluation at all)")
-    parser.add_argument("--eval-spawns", type=whole_number(1), default=2, help="spawns per evaluation world")
-    parser.add_argument("--validation-worlds", type=whole_number(0), default=0,
-                        help="validation worlds per kind, flown at every evaluation beside the test's: the policy "
-                             "best on them is kept as <out>/best_model.pt (0: none)")
-    parser.add_argument("--rules", choices=("default", "thesis"),
-                        help="the environment's reward and endings (default: the preset's name)")
     parser.add_argument("--env", action="append", default=[], metavar="FIELD=VALUE", type=env_change,
                         help="change one setting of the rules (an EnvConfig field: shield=false, "
                              "world_change_steps=10000, limits_terminate=true, ...; repeatable), for ablations")
-    parser.add_argument("--demo-steps", type=whole_number(0), default=0,
-                        help="steps of the frontier teacher in the replay before the learner's own (DQfD; they "
-                             "count toward --steps)")
-    parser.add_argument("--demo-pretrain-updates", type=whole_number(0), default=2_000,
-                        help="updates on the demonstrations alone before the learner acts")
-    parser.add_argument("--checkpoint-every", type=whole_number(0), default=25_000,
-                        help="environment steps between checkpoints (0: at the end only)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the networks, the replay and the worlds")
     parser.add_argument("--out", type=Path, default=Path("runs/dqn"),
                         help="the run folder (refused if it holds a run, unless --overwrite)")
     again = parser.add_mutually_exclusive_group()
     again.add_argument("--resume", type=Path, metavar="DIR", help="continue the run in DIR (its settings win)")
     again.add_argument("--overwrite", action="store_true",
                        help="replace the run in --out (its checkpoints, model, evaluations and TensorBoard logs)")
-    parser.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu",
-                        help="where the networks learn (auto: a GPU when there is one)")
-    parser.add_argument("--save-replay", action="store_true", help="also checkpoint the replay buffer (large)")
     parser.set_defaults(run=run)
     curve = commands.add_parser("learning-curve", help="plot the greedy evaluations of training runs",
                                 description="Coverage at the episode budget against environment steps, one line "
@@ -138,9 +137,18 @@ def learning_curve(args) -> int:
         return 2
     episodes = evaluation.eval_episodes(evaluation.kinds_of(first.world), first.eval_worlds or 20, first.eval_spawns)
     levels = {}
+    print(f"learning-curve: scoring random and the frontier teacher on the {len(episodes)} episodes of "
+          f"'{args.runs[0]}' (the references of the picture)", flush=True)
     for label, factory in (("random", evaluation.random_factory()), ("frontier teacher", evaluation.frontier_factory())):
-        summary = reports.summarise(evaluation.run_episodes(factory, episodes, first.env_config))
+        with tqdm(total=len(episodes), unit="episode", dynamic_ncols=True, desc=label) as bar:
+            summary = reports.summarise(evaluation.run_episodes(factory, episodes, first.env_config,
+                                                                progress=bar.update))
         levels[f"{label} ({summary['all']['mean']:.3f})"] = summary["all"]["mean"]
+    # The runs' own evaluations say on how many episodes they were scored: a run evaluated under other settings
+    # (or before its settings were saved) is not titled with the first run's count.
+    counts = sorted({len(ev[-1]["final_coverage"]) for ev in runs.values() if "final_coverage" in ev[-1]})
+    flown = f"{len(episodes)} unseen episodes" if counts in ([], [len(episodes)]) else \
+        f"{' or '.join(map(str, counts))} unseen episodes (random and the teacher on {len(episodes)})"
 
     def band(entries):
         blocks = [e.get("summary", {}).get("all", {"low": e["mean_final_coverage"],
@@ -150,7 +158,7 @@ def learning_curve(args) -> int:
     out = args.out or args.runs[0] / "learning_curve.png"
     out.parent.mkdir(parents=True, exist_ok=True)
     reports.learning_curve_bands({name: band(ev) for name, ev in runs.items()}, levels, out,
-                                 title=f"Greedy coverage at the episode's end on {len(episodes)} unseen episodes")
+                                 title=f"Greedy coverage at the episode's end on {flown}")
     print(json.dumps({"levels": levels, "runs": {name: ev[-1].get("summary", ev[-1]) for name, ev in runs.items()},
                       "picture": str(out)}, indent=2))
     return 0
@@ -191,16 +199,15 @@ def clear_run(out: Path) -> None:
 def run(args) -> int:
     """Everything is checked (options, settings, worlds, the run folder) and built before a file is written."""
     try:
+        use_threads(args.threads, "mav-explore train")  # before the networks are built
         learner_config = load_learner_config(args.config or preset_path(args.preset),
                                              observation=args.observation, buffer_size=args.buffer_size,
                                              total_steps=args.steps)
-        run_config = RunConfig(steps=args.steps, envs=args.envs, world=args.world, rules=args.rules or args.preset,
-                               eval_every=args.eval_every, eval_worlds=args.eval_worlds,
-                               eval_spawns=args.eval_spawns, validation_worlds=args.validation_worlds,
-                               checkpoint_every=args.checkpoint_every,
-                               seed=args.seed, device=args.device, vector=args.vector,
-                               save_replay=args.save_replay, demo_steps=args.demo_steps,
-                               demo_pretrain_updates=args.demo_pretrain_updates, env_changes=dict(args.env))
+        run_config = RunConfig(**{**given_settings(args, RunConfig), "rules": args.rules or args.preset},
+                               env_changes=dict(args.env))
+        if args.resume is not None and not args.resume.is_dir():
+            raise ValueError(f"--resume '{args.resume}' " + ("is a file, not a run folder" if args.resume.exists()
+                                                             else "does not exist"))
         if args.resume is None:
             try:
                 check_world(args.world)
@@ -224,5 +231,9 @@ def run(args) -> int:
         return 2
     if args.overwrite:
         clear_run(trainer.out)
-    print(json.dumps(trainer.run(), indent=2))
-    return 0
+    note = trainer.learning_note()
+    if note is not None:
+        print(f"mav-explore train: {note}", flush=True)
+    summary = trainer.run()
+    print(json.dumps(summary, indent=2))
+    return INTERRUPTED_EXIT_CODE if summary["interrupted"] else 0

@@ -8,6 +8,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+from mav_explore_cli.threads import add_threads_option, use_threads
 from mav_explore_rl.autoencoder_training import TrainingConfig, reevaluate, train, write_pictures
 
 
@@ -18,6 +19,7 @@ def add_parser(commands) -> None:
     parser.add_argument("--output", type=Path, default=Path("models/autoencoder.pt"),
                         help="checkpoint path (the shipped one is mav_explore_rl/models/autoencoder.pt); the sidecar "
                              "goes next to it (.json)")
+    add_threads_option(parser, "for the auto-encoder's updates")
     parser.add_argument("--pictures", type=Path, default=Path("autoencoder_output"))
     parser.add_argument("--reevaluate", type=Path, metavar="CHECKPOINT",
                         help="do not train: measure this checkpoint again on --held-out submaps, store the verdict "
@@ -26,6 +28,7 @@ def add_parser(commands) -> None:
 
 
 def run(args) -> int:
+    use_threads(args.threads, "mav-explore train-autoencoder")
     config = TrainingConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TrainingConfig)})
     result = reevaluate(args.reevaluate, config.held_out) if args.reevaluate else train(config, args.output)
     examples = result.pop("examples")

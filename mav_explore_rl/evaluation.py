@@ -73,6 +73,17 @@ def run_episodes(policy_factory, episodes, env_config: EnvConfig | None = None, 
     return results
 
 
+def every_kind(results: list[dict], count: int) -> list[dict]:
+    """Up to `count` results taken in turn from each world kind (in the order they were flown), so a sample of a
+    mixed evaluation shows every kind, not only the first kind's episodes."""
+    by_kind: dict[str, list[dict]] = {}
+    for result in results:
+        by_kind.setdefault(result["kind"], []).append(result)
+    turns = [kind[i] for i in range(max(map(len, by_kind.values()), default=0)) for kind in by_kind.values()
+             if i < len(kind)]
+    return turns[:count]
+
+
 def random_factory(seed: int = 0):
     """Uniformly random moves among the allowed ones (never the move just refused; under no_reverse, not the move
     back), a new stream per episode."""

@@ -42,11 +42,12 @@ from mav_explore_rl import evaluation, reports
 from mav_explore_rl.checkpoints import BEST_MODEL_FILE, CHECKPOINT_FILE, MODEL_FILE, load_checkpoint, \
     policy_checkpoint, save, write_atomically
 from mav_explore_rl.env import MavExploreEnv
-from mav_explore_rl.env_config import EnvConfig, env_rules, saved_env_changes
+from mav_explore_rl.env_config import ENV_PRESETS, EnvConfig, env_rules, saved_env_changes
 from mav_explore_rl.learner import DQNLearner
 from mav_explore_rl.learner_config import LearnerConfig
 from mav_explore_rl.replay import ReplayBuffer
 from mav_explore_rl.teacher import FrontierTeacher
+from mav_explore_ros.settings import check_settings, setting
 
 PRESETS = ("default", "thesis")
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
@@ -77,32 +78,36 @@ def load_learner_config(path: Path, **overrides) -> LearnerConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
-    steps: int = 500_000
-    envs: int = 2
-    world: str = "primitives"
-    rules: str = "default"  # the environment's reward and endings: env_config.ENV_PRESETS
-    eval_every: int = 25_000
-    eval_worlds: int = 20  # unseen worlds per kind in every evaluation (0: no evaluation)
-    eval_spawns: int = 2
-    validation_worlds: int = 0  # worlds per kind that choose best_model.pt at every evaluation (0: no choice)
-    checkpoint_every: int = 25_000
-    seed: int = 0
-    device: str = "cpu"
-    vector: str = "sync"  # environments stepped in this process, or "async": one worker process each
-    save_replay: bool = False
-    progress: bool = True
-    demo_steps: int = 0  # frontier-teacher steps in the replay before the learner's own (DQfD)
-    demo_pretrain_updates: int = 2_000
+    """How a run trains: each setting is declared here once; `mav-explore train` makes its options from these."""
+    steps: int = setting(500_000, "environment steps in all (over every env)", low=1)
+    envs: int = setting(2, "environments stepped together (one batched decision)", low=1)
+    world: str = setting("primitives", "training worlds: a kind (primitives, rooms, maze, forest) or a mixture "
+                         "(mixed: primitives or rooms; any: every kind) draws a new one every episode (every 10,000 "
+                         "steps under --rules thesis); or one world spec (rooms:seed=3, map:PATH.yaml)")
+    rules: str = setting("default", "the environment's reward and endings (env_config.ENV_PRESETS)",
+                         choices=tuple(ENV_PRESETS))
+    eval_every: int = setting(25_000, "environment steps between greedy evaluations (0: none)", low=0)
+    eval_worlds: int = setting(20, "unseen worlds per world kind in each evaluation (0: no evaluation at all)", low=0)
+    eval_spawns: int = setting(2, "spawns per evaluation world", low=1)
+    validation_worlds: int = setting(0, "validation worlds per kind, flown at every evaluation beside the test's: "
+                                        "the policy best on them is kept as <out>/best_model.pt (0: none)", low=0)
+    checkpoint_every: int = setting(25_000, "environment steps between checkpoints (0: at the end only)", low=0)
+    seed: int = setting(0, "seed of the networks, the replay and the worlds")
+    device: str = setting("cpu", "where the networks learn (auto: a GPU when there is one)",
+                          choices=("cpu", "cuda", "auto"))
+    # In-process environments by default: with 2 cores the learner's torch threads and the workers fight for them
+    # (thesis preset, 2 environments: ~290 steps/s async against ~400 in process).
+    vector: str = setting("sync", "step the environments in this process (fastest on 2 cores) or one process each",
+                          choices=("sync", "async"))
+    save_replay: bool = setting(False, "also checkpoint the replay buffer (large)")
+    progress: bool = setting(True, "progress bars on the terminal")
+    demo_steps: int = setting(0, "steps of the frontier teacher in the replay before the learner's own (DQfD; they "
+                                 "count toward --steps)", low=0)
+    demo_pretrain_updates: int = setting(2_000, "updates on the demonstrations alone before the learner acts", low=0)
     env_changes: dict = field(default_factory=dict)  # EnvConfig fields changed from the rules' preset (ablations)
 
     def __post_init__(self) -> None:
-        for name in ("steps", "envs"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"--{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("eval_every", "eval_worlds", "eval_spawns", "validation_worlds", "checkpoint_every",
-                     "demo_steps", "demo_pretrain_updates"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+        check_settings(self, "run setting")
         if self.validation_worlds and not self.eval_worlds:
             raise ValueError("--validation-worlds chooses among evaluations: it needs --eval-worlds above 0")
         env_rules(self.rules, self.env_changes)  # refuses an unknown preset, field or value before anything runs
@@ -209,30 +214,57 @@ class Trainer:
         scored = [e for e in self.evaluations if "validation" in e]
         return max(scored, key=lambda e: e["validation"]["mean"]) if scored else None
 
-    def evaluate(self) -> dict:
+    def learning_note(self) -> str | None:
+        """What a user must know before a run that will not learn yet: a run that ends before learning starts, or
+        a resume whose replay refills first (without --save-replay); None when learning goes on as planned."""
+        run, c, learner = self.run_config, self.config, self.learner
+        if run.demo_steps and learner.steps == 0 and run.demo_pretrain_updates:
+            return None  # the demonstrations are learned from before the learner's first step
+        starts = max(c.learning_starts, learner.steps + min(c.learning_starts, c.buffer_size) - len(self.replay))
+        if starts >= run.steps:
+            return (f"warning: learning starts at step {starts:,} (learning_starts {c.learning_starts:,}"
+                    f"{', after the replay refills' if learner.steps else ''}) but --steps ends the run at "
+                    f"{run.steps:,}: it will make no update, and its model, evaluation and plots are of the "
+                    f"untrained network; give --steps above {starts:,}")
+        if learner.steps and starts > learner.steps:
+            return (f"the replay was not checkpointed (--save-replay): it refills first, and learning resumes at "
+                    f"step {starts:,}")
+        return None
+
+    def evaluate(self, what: str = "evaluation") -> dict:
         """The greedy policy on the run's evaluation episodes (evaluation.eval_episodes), into evaluations.json
-        and eval_coverage.png; with validation worlds, their score too, and the policy kept when it is the best."""
+        and eval_coverage.png; with validation worlds, their score too, and the policy kept when it is the best.
+        A progress bar counts the episodes (an evaluation can take minutes)."""
         run = self.run_config
         kinds = evaluation.kinds_of(run.world)
         episodes = evaluation.eval_episodes(kinds, run.eval_worlds, run.eval_spawns)
-        results = evaluation.run_episodes(evaluation.greedy_factory(self.learner), episodes, run.env_config)
+        validation = evaluation.eval_episodes(kinds, run.validation_worlds, run.eval_spawns,
+                                              base=evaluation.VALIDATION_SEED_BASE)
+        bar = tqdm(total=len(episodes) + len(validation), unit="episode", disable=not run.progress,
+                   dynamic_ncols=True, desc=f"{what} at step {self.learner.steps:,}")
+        try:
+            results = evaluation.run_episodes(evaluation.greedy_factory(self.learner), episodes, run.env_config,
+                                              progress=bar.update)
+            validated = evaluation.run_episodes(evaluation.greedy_factory(self.learner), validation,
+                                                run.env_config, progress=bar.update) if validation else None
+        finally:
+            bar.close()
         summary = reports.summarise(results)
         entry = {"step": self.learner.steps, "mean_final_coverage": summary["all"]["mean"], "summary": summary,
                  "final_coverage": [round(r["final_coverage"], 4) for r in results]}
-        if run.validation_worlds:
-            validation = evaluation.eval_episodes(kinds, run.validation_worlds, run.eval_spawns,
-                                                  base=evaluation.VALIDATION_SEED_BASE)
-            entry["validation"] = reports.summarise(evaluation.run_episodes(
-                evaluation.greedy_factory(self.learner), validation, run.env_config))["all"]
+        if validated is not None:
+            entry["validation"] = reports.summarise(validated)["all"]
             best = self.best()
             if best is None or entry["validation"]["mean"] > best["validation"]["mean"]:
                 self.best_policy = copy.deepcopy(self.policy())
         self.evaluations.append(entry)
         for kind, block in summary.items():
             self.writer().add_scalar(f"eval/final_coverage_{kind}", block["mean"], self.learner.steps)
+        shown = evaluation.every_kind(results, 8)
         reports.coverage_plot({f"{r['world']} spawn {r['spawn'] - evaluation.EVAL_SEED_BASE}": np.array(r["coverage"])
-                               for r in results[:8]}, self.out / "eval_coverage.png",
-                              title=f"Greedy evaluation at {self.learner.steps:,} steps (first 8 of {len(results)})")
+                               for r in shown}, self.out / "eval_coverage.png",
+                              title=f"Greedy evaluation at {self.learner.steps:,} steps ({len(shown)} of "
+                                    f"{len(results)}, every kind)")
         return entry
 
     def demonstrate(self) -> None:
@@ -275,28 +307,69 @@ class Trainer:
 
     # ------------------------------------------------------------------------------------------- training
     def run(self) -> dict:
+        """Train to --steps, then write the checkpoint and model and evaluate the final policy. SIGINT or SIGTERM
+        at any point (the demonstrations and the final evaluation included) ends the run with the checkpoint of its
+        last step and `interrupted` in the summary, and never a traceback."""
         run, learner = self.run_config, self.learner
-        # In-process environments by default: with 2 cores the learner's two torch threads and the workers fight
-        # for them (thesis preset, 2 environments: ~290 steps/s async against ~400 in process).
-        if run.demo_steps and learner.steps == 0:
-            self.demonstrate()
+        started, start_steps = time.monotonic(), learner.steps
+        interrupted, trained_at = False, None
+        # Built before the handlers are set: `--vector async` workers are forked and must not inherit them (see
+        # _make_worker_env).
         vector_env, make_env = ((gym.vector.AsyncVectorEnv, _make_worker_env) if run.vector == "async"
                                 else (gym.vector.SyncVectorEnv, _make_env))
         envs = vector_env([partial(make_env, run.world, run.env_config) for _ in range(run.envs)],
                           autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-        observations, infos = envs.reset(seed=run.seed + learner.steps)
-        channels = run.env_config.frame_channels
-        for i, frame in enumerate(newest_frames(observations, channels)):
-            self.replay.start_episode(i, frame, allowed=mask_bits(infos["allowed"][i]))
-        returns = np.zeros(run.envs)
-        bar = tqdm(total=run.steps, initial=min(learner.steps, run.steps), unit="step", disable=not run.progress,
-                   dynamic_ncols=True, desc="training")
-        started, start_steps = time.monotonic(), learner.steps
-        interrupted = False
-        # SIGINT and SIGTERM both end the run with a final checkpoint; a shell starts background jobs with SIGINT
-        # ignored, so its handler is set explicitly.
+        # A shell starts background jobs with SIGINT ignored, so its handler is set explicitly.
         previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
+            try:
+                if run.demo_steps and learner.steps == 0:
+                    self.demonstrate()
+                self._train(envs)
+            finally:
+                envs.close()
+            trained_at = time.monotonic()
+            if run.eval_worlds and (not self.evaluations or self.evaluations[-1]["step"] != learner.steps):
+                self.checkpoint()  # before the final evaluation, which can take minutes: Ctrl-C there loses nothing
+                print(f"step {learner.steps:,}: checkpoint and model written to {self.out}; the final evaluation "
+                      "follows (Ctrl-C keeps the run as it is)", flush=True)
+                entry = self.evaluate("final evaluation")  # every finished run ends with one of its final policy
+                print(f"step {learner.steps:,}: final greedy evaluation coverage {entry['mean_final_coverage']:.3f}",
+                      flush=True)
+            self.checkpoint()
+        except KeyboardInterrupt:
+            interrupted = True
+            for sig in previous:  # a second Ctrl-C must not cut the checkpoint short
+                signal.signal(sig, signal.SIG_IGN)
+            print(f"interrupted: writing a checkpoint at step {learner.steps:,}", flush=True)
+            self.checkpoint()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+        elapsed = (trained_at or time.monotonic()) - started  # steps/s of training, not of the final evaluation
+        summary = {"steps": learner.steps, "updates": learner.updates, "episodes": self.episodes,
+                   "wall_s": round(elapsed, 1), "env_steps_per_s": round((learner.steps - start_steps) / elapsed, 1),
+                   "interrupted": interrupted, "out": str(self.out)}
+        best = self.best()
+        if best is not None:
+            summary["best"] = {"step": best["step"], "validation_mean": best["validation"]["mean"],
+                               "test_mean": best["mean_final_coverage"], "model": str(self.out / "best_model.pt")}
+        if self._writer is not None:
+            self._writer.close()
+        return summary
+
+    def _train(self, envs) -> None:
+        """The vector environments and the learner until --steps (a periodic evaluation and checkpoint on the
+        way); a KeyboardInterrupt passes through, with the bar closed."""
+        run, learner = self.run_config, self.learner
+        bar = tqdm(total=run.steps, initial=min(learner.steps, run.steps), unit="step", disable=not run.progress,
+                   dynamic_ncols=True, desc="training")
+        try:
+            observations, infos = envs.reset(seed=run.seed + learner.steps)
+            channels = run.env_config.frame_channels
+            for i, frame in enumerate(newest_frames(observations, channels)):
+                self.replay.start_episode(i, frame, allowed=mask_bits(infos["allowed"][i]))
+            returns = np.zeros(run.envs)
             while learner.steps < run.steps:
                 actions = learner.act(observations, infos["last_action"], infos["collision"],
                                       allowed=infos["allowed"])
@@ -328,30 +401,8 @@ class Trainer:
                     bar.set_postfix(ret=f"{np.mean(self.episode_returns[-20:] or [0]):.1f}",
                                     cov=f"{np.mean(self.episode_coverage[-20:] or [0]):.3f}",
                                     loss=f"{np.mean(self.losses[-100:]):.3f}", refresh=False)
-        except KeyboardInterrupt:
-            interrupted = True
-            bar.write("interrupted: writing a checkpoint")
         finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
             bar.close()
-            envs.close()
-        elapsed = time.monotonic() - started
-        if run.eval_worlds and not interrupted and (not self.evaluations
-                                                    or self.evaluations[-1]["step"] != learner.steps):
-            entry = self.evaluate()  # every finished run ends with an evaluation of its final policy
-            print(f"step {learner.steps:,}: final greedy evaluation coverage {entry['mean_final_coverage']:.3f}")
-        self.checkpoint()
-        summary = {"steps": learner.steps, "updates": learner.updates, "episodes": self.episodes,
-                   "wall_s": round(elapsed, 1), "env_steps_per_s": round((learner.steps - start_steps) / elapsed, 1),
-                   "interrupted": interrupted, "out": str(self.out)}
-        best = self.best()
-        if best is not None:
-            summary["best"] = {"step": best["step"], "validation_mean": best["validation"]["mean"],
-                               "test_mean": best["mean_final_coverage"], "model": str(self.out / "best_model.pt")}
-        if self._writer is not None:
-            self._writer.close()
-        return summary
 
     def _crossed(self, before: int, every: int) -> bool:
         return every > 0 and before // every != self.learner.steps // every
