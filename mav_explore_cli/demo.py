@@ -56,7 +56,7 @@ def add_parser(commands) -> None:
                                  description=__doc__)
     parser.add_argument("--world", default=f"map:{DEFAULT_MAP}" if DEFAULT_MAP.exists() else "rooms:seed=1",
                         help="world spec (default: the Willow Garage floor plan from ../shared/maps)")
-    parser.add_argument("--steps", type=int, default=3000, help="the mission's step budget")
+    parser.add_argument("--steps", type=int, default=MissionConfig.max_steps, help="the mission's step budget")
     parser.add_argument("--agent", choices=("dqn", "frontier", "random"), default="dqn")
     parser.add_argument("--global-planner", choices=("none", "best-position", "frontier"), default="best-position")
     parser.add_argument("--model", type=Path, help="the dqn agent's model.pt or the run folder of mav-explore train "

@@ -50,7 +50,7 @@ def add_parser(commands) -> None:
     where.add_argument("--suite", choices=("default",))
     parser.add_argument("--maps", type=Path, help="the folder of the suite's maps (default: ../shared/maps)")
     parser.add_argument("--episodes", type=int, default=1, help="episodes per world (spawn seeds seed, seed+1, ...)")
-    parser.add_argument("--max-steps", type=int, default=3000, help="step budget of a mission")
+    parser.add_argument("--max-steps", type=int, default=MissionConfig.max_steps, help="step budget of a mission")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, required=True, help="where the results go")
     parser.add_argument("--plots", type=Path, metavar="DIR", help="coverage curves and trajectories (PNG)")

@@ -17,14 +17,14 @@ from mav_explore_mapper.known_map import KnownMap
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, make_world
 from mav_explore_missions.agents import make_agent
-from mav_explore_missions.mission import Mission, MissionConfig, SimulatedIO
+from mav_explore_missions.mission import DISTANCE_BUDGET, STEP_BUDGET, Mission, MissionConfig, SimulatedIO
 from mav_explore_planning.lattice import SAMPLE_EVERY_M, Move, clearance_field
-from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, make_planner, planning_clearance
+from mav_explore_planning.planners import make_planner, planning_clearance
 
 # The shared maps lie beside the repository; commands run from the repository root (as the Makefile does).
 SHARED_MAPS = (Path.cwd().parent / "shared" / "maps").resolve()
 SUITE_SEED_BASE = 2**41  # generated suite worlds: never trained on (training < 2**31, evaluation 2**40 + k)
-# A mission that ends as complete while a patch of the ground truth's observable space this large is still
+# A mission that ends (but at a budget) while a patch of the ground truth's observable space this large is still
 # unobserved ended too early. Complete missions leave smaller patches (grazing views of corners and of cells
 # seen through gaps: up to 3 m^2 on the TurtleBot 4 maze); a missed room or corridor is larger.
 PREMATURE_M2 = 4.0
@@ -46,6 +46,12 @@ def warm_up() -> None:
     kernels into its cache (make setup runs this), so that a node's first start is not 10-30 s of compiling
     (explore_node's start_on_launch gave up on a mapper still compiling on a fresh clone)."""
     run_episode(make_world("rooms:seed=0,width=12,height=8"), "frontier", "frontier", 0, MissionConfig(max_steps=5))
+
+
+def premature_end(end_reason: str, largest_unobserved_m2: float) -> bool:
+    """Whether a mission gave up with reachable, observable space left: any ending but a budget's (complete,
+    only blacklisted frontiers, an agent that stopped) that leaves an unobserved patch of PREMATURE_M2 or more."""
+    return end_reason not in (STEP_BUDGET, DISTANCE_BUDGET) and largest_unobserved_m2 >= PREMATURE_M2
 
 
 def steps_to(coverage: list[float], level: float) -> int | None:
@@ -140,8 +146,7 @@ def run_episode(world: World, agent_name: str, planner_name: str, seed: int, mis
              "steps": result.steps, "end_reason": result.end_reason,
              "planned_segments": [list(segment) for segment in result.planned_segments()]}
     entry["largest_unobserved_m2"] = round(largest_unobserved_m2(mapper), 2)
-    entry["premature_end"] = result.end_reason == NO_REACHABLE_FRONTIER and \
-        entry["largest_unobserved_m2"] >= PREMATURE_M2
+    entry["premature_end"] = premature_end(result.end_reason, entry["largest_unobserved_m2"])
     return entry, result.path, run.io.known_map()
 
 

@@ -15,7 +15,6 @@ simulated mapper in-process (SimulatedIO), or mapper_node over ROS (explore_node
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -27,25 +26,22 @@ from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_missions.agents import FrontierAgent
 from mav_explore_planning.lattice import Move
 from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, ONLY_BLACKLISTED_FRONTIERS, FrontierPlanner, Plan
+from mav_explore_ros.settings import check_settings, setting
 
 STEP_BUDGET, DISTANCE_BUDGET = "step_budget", "distance_budget"
 
 
 @dataclass(frozen=True)
 class MissionConfig:
-    max_steps: int = 2000
-    max_distance_m: float = math.inf
-    stuck_steps: int = 10
-    stuck_collisions: int = 3
-    check_every: int = 25
-    return_home: bool = False
+    max_steps: int = setting(3000, "the mission step budget: moves before a mission ends at `step_budget`", 1, 10**7)
+    max_distance_m: float = setting(0.0, "distance budget in metres (0: none)", 0.0, 1e6)
+    stuck_steps: int = setting(10, "steps without discoveries before the global planner takes over", 1, 10**6)
+    stuck_collisions: int = setting(3, "collisions in a row before the global planner takes over", 1, 10**6)
+    check_every: int = setting(25, "steps between frontier checks when there is no global planner", 1, 10**6)
+    return_home: bool = setting(False, "fly back to the start when the mission ends")
 
     def __post_init__(self) -> None:
-        for name in ("max_steps", "stuck_steps", "stuck_collisions", "check_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"mission setting '{name}' must be >= 1, got {getattr(self, name)}")
-        if not self.max_distance_m > 0:
-            raise ValueError(f"mission setting 'max_distance_m' must be > 0, got {self.max_distance_m}")
+        check_settings(self, "mission setting")
 
 
 @dataclass
@@ -248,7 +244,7 @@ class Mission:
             return
         if r.steps >= c.max_steps:
             self._end(STEP_BUDGET, home=False)
-        elif r.distance_m >= c.max_distance_m:
+        elif c.max_distance_m and r.distance_m >= c.max_distance_m:
             self._end(DISTANCE_BUDGET, home=False)
         elif self.plan is None and not self._agent_plans and r.steps % c.check_every == 0:
             plan, reason = self.checker.plan(self.io.known_map(), self.position)

@@ -187,10 +187,11 @@ class MoveLattice:
 
     def __init__(self, known: np.ndarray, origin: tuple[float, float], resolution: float,
                  position: tuple[float, float], needed_clearance: float, spacing: float = SPACING_M,
-                 blocked_moves: list[tuple[float, float, int]] = (), half_window_m: float | None = None,
-                 coarse: bool = False, blocked_side_m: float = BLOCKED_SIDE_M):
-        """`position` (world frame) anchors the lattice; `blocked_moves` are (x, y, action) moves that collided,
-        kept out of the lattice with the moves beside them up to `blocked_side_m`. `half_window_m`: only the nodes this close to the robot along x and y, and a
+                 blocked_moves: list[tuple[float, float, int, float]] = (), half_window_m: float | None = None,
+                 coarse: bool = False):
+        """`position` (world frame) anchors the lattice; `blocked_moves` are (x, y, action, side_m) moves that
+        collided, kept out of the lattice with the moves beside them up to side_m (BLOCKED_SIDE_M, or 0 for the
+        move alone). `half_window_m`: only the nodes this close to the robot along x and y, and a
         search then finds only goals within that many metres of moves. `coarse`: the conservative clearance
         field of coarse_clearance_field."""
         self.origin = np.asarray(origin, dtype=np.float64)
@@ -233,8 +234,9 @@ class MoveLattice:
         # A collided move is kept out with the moves in its direction beside it and along it: retried 0.1 m
         # aside or a step further on, the same narrow passage collided again and again (willow-full: four
         # collisions in a row at offsets of 0.1 m).
-        ahead, side = max(1, int(round(BLOCKED_AHEAD_M / spacing))), int(round(blocked_side_m / spacing))
-        for x, y, action in blocked_moves:
+        ahead = max(1, int(round(BLOCKED_AHEAD_M / spacing)))
+        for x, y, action, side_m in blocked_moves:
+            side = int(round(side_m / spacing))
             i0, j0 = self.node_at((x, y))
             if np.hypot(*(self.position((i0, j0)) - (x, y))) >= spacing / 2:
                 continue

@@ -12,9 +12,12 @@
   door that the planners' 0.1 m lattice lines up with).
 
 A plan is a list of lattice moves (lattice.Move). A planned move that collides is kept out of the lattice
-(`collided`) until the known map around it changes, and the plan is remade. `plan` returns the plan, or None and why none exists:
-`no_reachable_frontier` (the mission is complete), or `only_blacklisted_frontiers` (reachable frontiers remain,
-but every one was looked at twice without being explored: not complete, and said so).
+(`collided`) until the known map around it changes, and the plan is remade. Before a search gives up, the rules
+that keep moves out relax one place at a time, never for a whole mission: a blocked move is let back in once, the
+moves beside it once, and a plan with less clearance may pass anywhere but where such a plan's move collided.
+`plan` returns the plan, or None and why none exists: `no_reachable_frontier` (the mission is complete), or
+`only_blacklisted_frontiers` (reachable frontiers remain, but every one was looked at twice without being
+explored: not complete, and said so; the evaluation counts it as a premature end when it leaves space unseen).
 """
 from __future__ import annotations
 
@@ -32,6 +35,7 @@ NO_REACHABLE_FRONTIER = "no_reachable_frontier"
 ONLY_BLACKLISTED_FRONTIERS = "only_blacklisted_frontiers"
 FRONTIER_NEAR_M = 2.0  # a past position is still promising while a frontier lies this close to it
 SQUEEZE_CLEARANCE_M = 0.1  # the clearance a last search gives up before no frontier counts as reachable
+SQUEEZE_MISSES_ALLOWED = 3  # collisions of such plans in a row (none flown to its end between) before they stop
 GAIN_HALVED_M = 10.0  # a promising position's discoveries count half when it is this far (in moves) away
 
 
@@ -41,6 +45,7 @@ class Plan:
     goal: np.ndarray  # world x, y
     kind: str         # "frontier", "best-position" or "home"
     frontier: bool = False  # the goal looks at a frontier (arriving counts an attempt)
+    squeezed: bool = False  # found with SQUEEZE_CLEARANCE_M less clearance
 
 
 class FrontierPlanner:
@@ -51,30 +56,33 @@ class FrontierPlanner:
         self.needed_clearance = needed_clearance
         self.spacing = spacing
         self.memory = FrontierMemory()
-        # Moves that collided: [x, y, action, the known map when first planned around it (None until then)]
+        # Moves that collided: [x, y, action, the known map when first planned around it (None until then), how
+        # far beside it moves are kept out too (BLOCKED_SIDE_M, 0 once narrowed)]
         self.blocked_moves: list[list] = []
         self.released: set[tuple[float, float, int]] = set()  # blocked moves let back in once (see below)
-        self.narrowed = False  # whether the moves beside the blocked ones were let back in (see below)
-        # Whether the last plan was found with less clearance, and whether a move of such a plan collided (then
-        # no more of them; see _nearest_frontier). Every plan is made anew after a collision on it, so the flag
-        # tells whose move collided.
+        self.narrowed: set[tuple[float, float, int]] = set()  # blocked moves whose neighbours were let back in
+        # Moves of plans with less clearance that collided: never in such a plan again; and how many collided
+        # since such a plan was last flown to its end (see _nearest_frontier).
+        self.squeeze_refused: list[tuple[float, float, int, float]] = []
+        self.squeeze_misses = 0
+        # Whether the last plan was found with less clearance. Every plan is made anew after a collision on it,
+        # so the flag tells whose move collided.
         self.squeezed = False
-        self.squeeze_spent = False
 
-    def _lattices(self, known: KnownMap, position, whole: bool = True, blocked_side_m: float = BLOCKED_SIDE_M,
-                  needed: float | None = None):
+    def _lattices(self, known: KnownMap, position, whole: bool = True, squeeze: bool = False):
         """The lattices a search tries in turn (see lattice.HALF_WINDOW_M): the window around the robot, the
         coarse lattice over the whole map, the whole lattice (unless `whole` is False); the last is complete
-        when `whole`. `blocked_side_m`: how far beside a collided move the moves are kept out too; `needed`: the
-        clearance, when not the planner's."""
+        when `whole`. `squeeze`: with SQUEEZE_CLEARANCE_M less clearance, the blocked moves kept out without the
+        moves beside them, and the moves of such plans that collided kept out too."""
         self._forget_blocked_moves(known)
-        blocked = [(x, y, action) for x, y, action, _ in self.blocked_moves]
+        blocked = [(x, y, action, 0.0 if squeeze else side) for x, y, action, _, side in self.blocked_moves]
+        if squeeze:
+            blocked += self.squeeze_refused
 
         def lattice(**options) -> MoveLattice:
             return MoveLattice(known.grid, known.origin, known.resolution, position,
-                               self.needed_clearance if needed is None else needed,
-                               blocked_moves=blocked, blocked_side_m=blocked_side_m,
-                               **{"spacing": self.spacing, **options})
+                               self.needed_clearance - (SQUEEZE_CLEARANCE_M if squeeze else 0.0),
+                               blocked_moves=blocked, **{"spacing": self.spacing, **options})
         window = lattice(half_window_m=HALF_WINDOW_M)
         yield window
         if window.complete:
@@ -84,11 +92,11 @@ class FrontierPlanner:
         if whole:
             yield lattice()
 
-    def _search(self, known: KnownMap, position, goals_of, blocked_side_m: float = BLOCKED_SIDE_M,
-                needed: float | None = None) -> tuple[MoveLattice, tuple[int, int] | None]:
+    def _search(self, known: KnownMap, position, goals_of, squeeze: bool = False
+                ) -> tuple[MoveLattice, tuple[int, int] | None]:
         """(the lattice, the goal node fewest moves away or None): `goals_of(lattice)` gives a lattice's goal
-        nodes."""
-        for lattice in self._lattices(known, position, blocked_side_m=blocked_side_m, needed=needed):
+        nodes; `squeeze` as for _lattices."""
+        for lattice in self._lattices(known, position, squeeze=squeeze):
             node = lattice.search(goals_of(lattice))
             if node is not None or lattice.complete:
                 return lattice, node
@@ -97,13 +105,13 @@ class FrontierPlanner:
         """A collided move stays out of the lattice until the known map within REACH_M of it changes after the
         scan that followed the collision: then what the robot ran into is known, or was a one-off."""
         kept = []
-        for x, y, action, snapshot in self.blocked_moves:
+        for x, y, action, snapshot, side in self.blocked_moves:
             rows, cols = self._window(known, x, y)
             here = known.grid[rows, cols].copy()
             if snapshot is None or snapshot.shape != here.shape:
-                kept.append([x, y, action, here])
+                kept.append([x, y, action, here, side])
             elif np.array_equal(snapshot, here):
-                kept.append([x, y, action, snapshot])
+                kept.append([x, y, action, snapshot, side])
         self.blocked_moves = kept
 
     @staticmethod
@@ -122,11 +130,29 @@ class FrontierPlanner:
         unexplored (willow-full, spawn seed 11: one collided move out of a nook ended it at 0.44 coverage): a
         collision may have come from a move that its merged length or a wall seen late made unsafe, not from
         the way out. A move that collides again stays blocked."""
-        keys = [(round(x, 2), round(y, 2), action) for x, y, action, _ in self.blocked_moves]
+        keys = [self._key(move) for move in self.blocked_moves]
         fresh = [key not in self.released for key in keys]
         self.released.update(key for key, new in zip(keys, fresh) if new)
         self.blocked_moves = [move for move, new in zip(self.blocked_moves, fresh) if not new]
         return any(fresh)
+
+    def _narrow_blocked_moves(self) -> bool:
+        """Keep out only the blocked moves themselves, not the moves beside them, for the blocked moves not
+        narrowed before (whether there were any). aws_bookstore, spawn 1: a move out of a 0.8 m corridor collided
+        twice a little off its centre line, and the moves 0.1-0.2 m aside, the only way out on the lattice, were
+        kept out with it. Once per blocked move, not once per mission: spent on one door, a mission-wide flag
+        ended an office mission at 0.41 coverage at the next door whose first try collided (office:seed=4 from
+        spawn 1). A move that collides is blocked in any case, so a gap tried 0.1 m further along costs one
+        collision per lattice node across it."""
+        fresh = [move for move in self.blocked_moves if move[4] > 0 and self._key(move) not in self.narrowed]
+        for move in fresh:
+            move[4] = 0.0
+            self.narrowed.add(self._key(move))
+        return bool(fresh)
+
+    @staticmethod
+    def _key(move) -> tuple[float, float, int]:
+        return round(move[0], 2), round(move[1], 2), move[2]
 
     def _nearest_frontier(self, known: KnownMap, position) -> tuple[Plan | None, str]:
         self.squeezed = False
@@ -139,35 +165,33 @@ class FrontierPlanner:
         lattice, node = self._search(known, position, goals)
         if node is None and self._release_blocked_moves():
             lattice, node = self._search(known, position, goals)
-        if node is None and self.blocked_moves and not self.narrowed:
-            # Cut off by moves that collided again after their release: only they stay out, not the moves beside
-            # them. aws_bookstore, spawn 1: a move out of a 0.8 m corridor collided twice a little off its centre
-            # line, and the moves 0.1-0.2 m aside, the only way out on the lattice, were kept out with it. Once
-            # per mission: a live robot otherwise tried a gap it cannot pass 0.1 m further along for a whole
-            # mission (945 plans in 1,500 steps) instead of ending it.
-            self.narrowed = True
-            lattice, node = self._search(known, position, goals, blocked_side_m=0.0)
-        if node is None and not self.squeeze_spent:
+        if node is None and self._narrow_blocked_moves():
+            lattice, node = self._search(known, position, goals)
+        if node is None and self.squeeze_misses < SQUEEZE_MISSES_ALLOWED:
             # The known map shows obstacles up to a voxel thicker than they are, so a passage the robot fits
-            # through can look too narrow: once more with less clearance, for the whole plan, and only the
-            # collided moves kept out, before the frontiers count as unreachable. Until a move of such a plan
-            # collides: from then on the mission ends at its next dead end. Without that bound robots went on
-            # squeezing at gaps they cannot pass (the frontier baseline on aws_small_warehouse_005 from spawn 1:
-            # 310 collisions in 730 more steps, for 0.05 % more coverage).
+            # through can look too narrow: once more with less clearance, for the whole plan, before the
+            # frontiers count as unreachable. A move of such a plan that collides is kept out of every later
+            # such plan (squeeze_refused, never forgotten: the true world refused it), and after
+            # SQUEEZE_MISSES_ALLOWED such collisions with no such plan flown to its end between them there are
+            # no more. Stopping at the first such collision of a mission ended missions at the next narrow
+            # passage (mine:seed=2 from spawn 0: 0.08 coverage in a 1.2 m tunnel at 45 degrees, after a squeeze
+            # collided at a dead end); without the count, the frontier baseline tried a gap it cannot pass 0.1 m
+            # further along each time (aws_small_warehouse_005 from spawn 0: 87 collisions, 1 before); with no
+            # bound at all, 310 collisions in 730 more steps from spawn 1, for 0.05 % more coverage.
             # - Pinched: primitives 2^41 from spawn 0, random + best-position, "complete" at 0.20 coverage. No
             #   move left the robot's node, which has the clearance while every move out of it loses some.
             # - A diagonal passage: the TurtleBot 4 maze from spawn 1, dqn + best-position, "complete" at 0.963
             #   with a 7 m² pocket left. The first move of the zigzag behind it collided twice, at 0.345 m true
             #   clearance (0.35 needed). The node 0.1 m beside it has 0.435, but only 0.29 from the known walls.
-            lattice, node = self._search(known, position, goals, blocked_side_m=0.0,
-                                         needed=self.needed_clearance - SQUEEZE_CLEARANCE_M)
+            lattice, node = self._search(known, position, goals, squeeze=True)
             self.squeezed = node is not None
         if node is None:
             near_any = near_mask(frontier, known.resolution)
             _, blacklisted = self._search(known, position, lambda lattice: nodes_near(
                 near_any, lattice, known.origin, known.resolution) & ~goals(lattice))
             return None, NO_REACHABLE_FRONTIER if blacklisted is None else ONLY_BLACKLISTED_FRONTIERS
-        return Plan(lattice.moves_to(node), lattice.position(node), self.name, frontier=True), ""
+        return Plan(lattice.moves_to(node), lattice.position(node), self.name, frontier=True,
+                    squeezed=self.squeezed), ""
 
     def plan_to(self, known: KnownMap, position, goal, kind: str) -> Plan | None:
         """A plan to the node nearest to `goal` (world x, y), or None when it is unreachable."""
@@ -178,12 +202,16 @@ class FrontierPlanner:
         return Plan(lattice.moves_to(node), lattice.position(node), kind)
 
     def arrived(self, known: KnownMap, plan: Plan, position) -> None:
+        if plan.squeezed:
+            self.squeeze_misses = 0
         if plan.frontier:
             self.memory.arrived(known.grid, known.resolution, known.origin, position)
 
     def collided(self, position, action: int) -> None:
-        self.blocked_moves.append([float(position[0]), float(position[1]), int(action), None])
-        self.squeeze_spent = self.squeeze_spent or self.squeezed
+        self.blocked_moves.append([float(position[0]), float(position[1]), int(action), None, BLOCKED_SIDE_M])
+        if self.squeezed:
+            self.squeeze_refused.append((float(position[0]), float(position[1]), int(action), 0.0))
+            self.squeeze_misses += 1
 
 
 class BestPositionPlanner(FrontierPlanner):

@@ -45,7 +45,7 @@ def check_result(result: dict, agent: str, episodes: int, max_steps: int) -> Non
         reached = [k for k, c in enumerate(coverage) if c >= 0.9]
         assert episode["steps_to_90"] == (reached[0] if reached else None)
         assert sum(episode["collisions_by_rule"].values()) == episode["collisions"]
-        assert episode["premature_end"] == (episode["end_reason"] == "no_reachable_frontier"
+        assert episode["premature_end"] == (episode["end_reason"] not in ("step_budget", "distance_budget")
                                             and episode["largest_unobserved_m2"] >= PREMATURE_M2)
     assert SUMMARY_KEYS <= set(result["summary"])
     assert result["summary"]["premature_ends"] == sum(e["premature_end"] for e in result["episodes"])

@@ -139,9 +139,9 @@ def test_moves_that_collide_again_beside_the_centre_of_a_narrow_passage_leave_it
     """aws_bookstore, spawn 1: a move out of a narrow corridor collided twice, a little off its centre line, and
     the moves beside it were kept out with it: the only way out on the lattice, so the mission ended with no
     reachable frontier. A 0.6 m gap (centre line y = 3.1 m) in a wall is the only way to the unknown; moves
-    through it collided from 0.1 m below and above the centre line, each again after its release. Only once a
-    mission: when the centre line collides too, one plan with less clearance is left, and when that collides,
-    the mission ends."""
+    through it collided from 0.1 m below and above the centre line, each again after its release. When the
+    centre line collides too, again after its release, the mission ends: no line through the gap is left, not
+    even with less clearance."""
     known = np.full((30, 40), FREE, dtype=np.uint8)
     known[:, 25:] = UNKNOWN
     known[:, 15] = OCCUPIED
@@ -157,11 +157,11 @@ def test_moves_that_collide_again_beside_the_centre_of_a_narrow_passage_leave_it
         points, end = swept_points(start, plan.moves)
         through = points[np.abs(points[:, 0] - 3.1) < 0.05]
         assert through.size and np.abs(through[:, 1] - 3.1).max() < 0.05 + 1e-9, attempt  # on the centre line
-    planner.collided(np.array([2.5, 3.1]), 2)  # the centre line collides too
-    plan, _ = planner.plan(known_map, start)
-    assert plan is not None and planner.squeezed
-    planner.collided(start, plan.moves[0].action)
-    assert planner.plan(known_map, start) == (None, NO_REACHABLE_FRONTIER)
+    for attempt in range(2):  # the centre line collides too
+        planner.collided(np.array([2.5, 3.1]), 2)
+        plan, reason = planner.plan(known_map, start)
+        assert (plan is not None) == (attempt == 0), attempt
+    assert reason == NO_REACHABLE_FRONTIER
 
 
 def test_a_plan_keeps_the_comfortable_clearance_where_a_way_has_it():
@@ -294,15 +294,16 @@ DIAGONAL_PASSAGE = [
 
 def test_a_frontier_behind_a_passage_the_known_walls_narrow_is_still_reached(monkeypatch):
     """The move that collided twice stays blocked; the plan goes round it with 0.1 m less clearance than the
-    robot's radius, also when the moves beside blocked ones were let back in earlier in the mission. Without that
-    last search the frontiers count as unreachable, as they did."""
+    robot's radius, also when the moves beside another blocked move were let back in earlier in the mission.
+    Without that last search the frontiers count as unreachable, as they did."""
     grid = np.array([[{"?": UNKNOWN, ".": FREE, "#": OCCUPIED}[c] for c in row] for row in DIAGONAL_PASSAGE[::-1]],
                     dtype=np.uint8)
     known, position, down = KnownMap(grid, (0.0, 0.0), RES), np.array([4.525, 3.375]), 1
 
     def after_two_collisions(narrowed_before: bool = False) -> FrontierPlanner:
         planner = FrontierPlanner(RADIUS)
-        planner.narrowed = narrowed_before
+        if narrowed_before:  # a move far from here, narrowed earlier
+            planner.narrowed.add((0.5, 0.5, down))
         planner.collided(position, down)
         first, _ = planner.plan(known, position)  # the collided move is let back in once
         assert first is not None and first.moves[0].action == down and not planner.squeezed
@@ -317,11 +318,13 @@ def test_a_frontier_behind_a_passage_the_known_walls_narrow_is_still_reached(mon
     assert after_two_collisions().plan(known, position) == (None, NO_REACHABLE_FRONTIER)
 
 
-def test_a_plan_with_less_clearance_that_collides_ends_such_plans_for_the_mission():
+def test_a_move_of_a_plan_with_less_clearance_that_collided_is_kept_out_of_such_plans_for_good():
     """A wall whose only door is 0.4 m wide, passable with 0.1 m less clearance than the robot's radius: the plan
-    goes through it. Once a move of that plan collides, the frontiers count as unreachable, where a planner whose
-    collided move was not on such a plan lets it back in and squeezes again (so the frontier baseline collided
-    310 times in one episode on aws_small_warehouse_005)."""
+    goes through it. Once its move into the door collides, the frontiers count as unreachable, where a planner
+    whose collided move was not on such a plan lets it back in and squeezes again (so the frontier baseline
+    collided 310 times in one episode on aws_small_warehouse_005). Squeezed moves that collided elsewhere do
+    not keep the plan out of this door (a mission-wide stop ended mine:seed=2 in its first tunnel), unless
+    SQUEEZE_MISSES_ALLOWED of them collided with no squeezed plan flown to its end between them."""
     known = np.full((40, 40), FREE, dtype=np.uint8)
     known[:, 30:] = UNKNOWN
     known[:, 20] = OCCUPIED
@@ -331,11 +334,33 @@ def test_a_plan_with_less_clearance_that_collides_ends_such_plans_for_the_missio
     plan, _ = planner.plan(known_map, start)
     points, _ = swept_points(start, plan.moves)
     assert planner.squeezed and distance_to_occupied(known, points).min() < RADIUS
-    planner.collided(start, plan.moves[0].action)
-    assert planner.squeeze_spent and planner.plan(known_map, start) == (None, NO_REACHABLE_FRONTIER)
+    into_door, action = move_across(start, plan.moves, 3.5)
+    planner.collided(into_door, action)
+    assert planner.plan(known_map, start) == (None, NO_REACHABLE_FRONTIER)
     unsqueezed = FrontierPlanner(RADIUS)
-    unsqueezed.collided(start, plan.moves[0].action)
+    unsqueezed.collided(into_door, action)
     assert unsqueezed.plan(known_map, start)[0] is not None and unsqueezed.squeezed
+    elsewhere = FrontierPlanner(RADIUS)
+    for misses in (planners.SQUEEZE_MISSES_ALLOWED - 1, planners.SQUEEZE_MISSES_ALLOWED):
+        for miss in range(misses):  # squeezed plans' moves collide far from the door
+            plan, _ = elsewhere.plan(known_map, start)
+            assert plan is not None and plan.squeezed, (misses, miss)
+            elsewhere.collided((1.0, 4.0 + miss), action)
+        if misses < planners.SQUEEZE_MISSES_ALLOWED:
+            plan, _ = elsewhere.plan(known_map, start)
+            elsewhere.arrived(known_map, plan, plan.goal)  # one flown to its end: the count starts again
+    assert elsewhere.plan(known_map, start) == (None, NO_REACHABLE_FRONTIER)  # that many in a row: no more
+
+
+def move_across(start, moves, x: float) -> tuple[np.ndarray, int]:
+    """(where it starts, its action) of the move of a plan that crosses `x` going right."""
+    position = np.asarray(start, dtype=float)
+    for move in moves:
+        end = position + ACTION_DIRECTIONS[move.action] * move.length
+        if position[0] <= x < end[0]:
+            return position, move.action
+        position = end
+    raise AssertionError(f"no move of the plan crosses x = {x} m")
 
 
 def hall_with_two_bays() -> KnownMap:
