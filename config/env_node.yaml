@@ -1,7 +1,7 @@
 # env_node parameters (defaults). ros2 run mav_explore env_node --ros-args --params-file config/env_node.yaml
 env_node:
   ros__parameters:
-    world: primitives        # a kind without seed draws a new world every 10,000 steps
+    world: primitives        # a kind without seed draws a new world every episode
     seed: 0                  # seed of the first episode
     episodes: 0              # 0: run until stopped
     policy: random           # random, or server: every action from policy_server_node (get_action)

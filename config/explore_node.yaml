@@ -9,6 +9,8 @@ explore_node:
     global_planner: best-position # none, best-position, frontier (a goal may name another)
     max_steps: 3000               # step budget of a mission whose goal gives none
     stuck_steps: 10               # steps without discoveries before the global planner takes over
+    stuck_collisions: 3           # collisions in a row before the global planner takes over
+    check_every: 25               # steps between frontier checks when there is no global planner
     seed: 0                       # seed of the random agent
     no_revisit_steps: 30          # agent dqn: mask the moves back to the last poses, as the served model was trained
     start_on_launch: false        # true: run one mission at start, then exit (the demo)

@@ -25,3 +25,4 @@ mapper_node:
     live_height: 100.0
     live_origin_x: -50.0
     live_origin_y: -50.0
+    live_max_jump: 1.0           # live mode: odometry jumps longer than this (m) are not swept (a relocalisation)

@@ -1,16 +1,17 @@
 # trainer_node parameters (defaults): the learner fed over ROS by env_node actors (send_transitions:=true).
-# trainer_node --ros-args --params-file config/trainer_node.yaml   (or a preset: config/trainer_default.yaml)
+# trainer_node --ros-args --params-file config/trainer_node.yaml   (or a preset: config/trainer_thesis.yaml)
 trainer_node:
   ros__parameters:
-    # the learner (LearnerConfig fields, as in config/trainer_default.yaml)
+    # the learner: LearnerConfig's fields and defaults, the network `mav-explore train` trains
     gamma: 0.99
     learning_rate: 0.0001
+    learning_rate_final_fraction: 1.0  # share of the rate it falls to, linearly, over total_steps (1: constant)
     batch_size: 32
     buffer_size: 200000        # transitions; ~6 KB each (bit-packed frames of 3 channels)
     learning_starts: 5000      # environment steps before the first update
     train_freq: 4              # environment steps (over all actors) per update
     target_update: 2000        # environment steps between target syncs
-    total_steps: 500000        # what the epsilon and beta schedules are spread over
+    total_steps: 500000        # what the epsilon, beta and learning-rate schedules are spread over
     exploration_fraction: 0.1
     exploration_initial_eps: 1.0
     exploration_final_eps: 0.02
@@ -28,8 +29,11 @@ trainer_node:
     max_grad_norm: 10.0
     observation: thesis        # or extended
     mask_refused: true
-    pool: 4
+    pool: 4                    # the window as 0.8 m cells
+    centre: true               # and its centre at full resolution beside them
     hidden: 128
+    demo_margin: 0.8           # DQfD's expert margin
+    demo_weight: 1.0           # DQfD's weight of the large-margin loss
     # the node
     output: ""                 # folder for checkpoint.pt and model.pt ("" = none written)
     publish_every: 100         # updates between weight publications on policy_weights

@@ -11,7 +11,7 @@
     <choice value="3"/>
     <choice value="4"/>
   </arg>
-  <arg name="world" default="primitives" description="the actors' worlds (a kind without seed: a new world every 10,000 steps)"/>
+  <arg name="world" default="primitives" description="the actors' worlds (a kind without seed: a new world every episode)"/>
   <arg name="epsilon" default="0.05" description="the actors' chance of a random move instead of the server's"/>
   <arg name="trainer_config" default="$(find-pkg-share mav_explore)/config/trainer_node.yaml"
        description="the learner's parameters: config/trainer_node.yaml, or a preset (trainer_default.yaml, trainer_thesis.yaml)"/>

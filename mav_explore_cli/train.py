@@ -21,10 +21,10 @@ from tqdm import tqdm
 
 from mav_explore_cli.threads import add_threads_option, use_threads
 from mav_explore_mapper.config import MapperConfig
-from mav_explore_mapper.worlds import WorldSpecError, make_world
+from mav_explore_mapper.worlds import WorldSpecError
 from mav_explore_rl import evaluation, reports
 from mav_explore_rl.checkpoints import load_checkpoint
-from mav_explore_rl.env_config import MIXTURES, parse_env_change
+from mav_explore_rl.env_config import check_world, parse_env_change
 from mav_explore_rl.peers import train_peer
 from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path, saved_run_config
 from mav_explore_ros.settings import add_options, given_settings, settings_of
@@ -164,12 +164,6 @@ def learning_curve(args) -> int:
     return 0
 
 
-def check_world(world: str) -> None:
-    """WorldSpecError for a --world the environments would refuse at their first reset, after the start."""
-    for spec in MIXTURES.get(world, (world,)):
-        make_world(spec, MapperConfig().resolution)
-
-
 def check_run_folder(out: Path, overwrite: bool) -> None:
     """ValueError unless `out` is new or empty, or holds a run and --overwrite replaces it."""
     if out.exists() and not out.is_dir():
@@ -210,7 +204,7 @@ def run(args) -> int:
                                                              else "does not exist"))
         if args.resume is None:
             try:
-                check_world(args.world)
+                check_world(args.world, MapperConfig().resolution)
             except WorldSpecError as exc:
                 raise ValueError(f"--world '{args.world}': {exc}") from exc
             check_run_folder(args.out, args.overwrite)

@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
-
-def setting(default: Any, description: str, low: float | None = None, high: float | None = None):
-    return field(default=default, metadata={"description": description, "low": low, "high": high})
+from mav_explore_ros import settings as _settings
+from mav_explore_ros.settings import setting
 
 
 @dataclass(frozen=True)
@@ -49,7 +48,7 @@ class MapperConfig:
 
 
 def settings() -> dict[str, dataclasses.Field]:
-    return {f.name: f for f in dataclasses.fields(MapperConfig)}
+    return _settings.settings_of(MapperConfig)
 
 
 def check_setting(name: str, value: Any) -> None:
@@ -57,9 +56,4 @@ def check_setting(name: str, value: Any) -> None:
     spec = settings().get(name)
     if spec is None:
         raise ValueError(f"unknown mapper parameter '{name}'")
-    kind = int if spec.type in (int, "int") else float
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and not float(value).is_integer()):
-        raise ValueError(f"parameter '{name}' must be {kind.__name__}, got {value!r}")
-    low, high = spec.metadata["low"], spec.metadata["high"]
-    if not math.isfinite(value) or value < low or value > high:
-        raise ValueError(f"parameter '{name}' = {value!r} is outside its range [{low}, {high}]")
+    _settings.check_setting(spec, value, "parameter")

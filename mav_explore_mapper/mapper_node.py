@@ -32,7 +32,7 @@ from mav_explore_mapper.interface import LOCKSTEP_QOS, MAP_QOS
 from mav_explore_mapper.live import LiveMapper, OdometryTrack
 from mav_explore_mapper.simulation import SimulatedMapper
 from mav_explore_mapper.worlds import World, WorldSpecError, make_world
-from mav_explore_ros.runtime import StartupError, declare, spin_node
+from mav_explore_ros.runtime import StartupError, declare, declare_settings, spin_node
 
 # A world spec that cannot be built is refused with these (a spec over the cell limit is a WorldSpecError; the
 # MemoryError is for a machine that has less memory than the limit assumes).
@@ -57,9 +57,7 @@ class MapperNode(Node):
         if self.mode not in ("sim", "live"):
             raise StartupError(f"parameter 'mode' must be 'sim' or 'live', got '{self.mode}'")
         simulated = self.mode == "sim"
-        for name, spec in settings().items():
-            declare(self, name, spec.default, spec.metadata["description"], spec.metadata["low"],
-                    spec.metadata["high"], dynamic=simulated)
+        mapper_settings = declare_settings(self, MapperConfig, dynamic=settings() if simulated else ())
         world_spec = declare(self, "world", "primitives:seed=0",
                              "world spec (primitives:seed=N, rooms:seed=N or map:PATH.yaml); from the next reset on",
                              dynamic=True)
@@ -74,7 +72,7 @@ class MapperNode(Node):
         max_jump = declare(self, "live_max_jump", 1.0, "odometry jumps longer than this (metres) are not swept "
                            "as free footprint (a relocalisation)", 0.0, 1e6, dynamic=True)
         try:
-            config = MapperConfig(**{name: self.get_parameter(name).value for name in settings()})
+            config = MapperConfig(**mapper_settings)
         except ValueError as exc:
             raise StartupError(str(exc)) from exc
         self._pending_config: MapperConfig | None = None

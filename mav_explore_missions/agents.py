@@ -20,18 +20,18 @@ from mav_explore_mapper.commands import StepOutput
 from mav_explore_mapper.config import MapperConfig
 from mav_explore_planning.lattice import Move
 from mav_explore_planning.planners import FrontierPlanner
-from mav_explore_planning.shield import ALL_ALLOWED, RecentPositions, allowed_from_output
+from mav_explore_planning.shield import ALL_ALLOWED, MOVE_M, SHIELD_CLEARANCE, RecentPositions, allowed_from_output
 from mav_explore_rl.checkpoints import PolicyError
 from mav_explore_rl.policy_server import PolicyServer
 
 AGENTS = ("random", "frontier", "dqn")
-DQN_MOVE_M = 0.5
-# The DQN's shield in missions: the mapper's collision distance (its default robot radius 0.3 m + margin
-# 0.05 m), 5 cm more than in training (EnvConfig.shield_clearance, the planners' radius). Known walls are about a
-# voxel thicker than true ones, so a known clearance of 0.3-0.35 m is often a true one under the mapper's: at
-# 0.3 m, with the best-position planner on the suite, the policy's own moves collided 2.3 times per 100 steps, the
-# planner's 0.4 (docs/decisions/0006-mission-shield-0.35.md).
-SHIELD_CLEARANCE_M = MapperConfig().robot_radius + MapperConfig().collision_margin
+DQN_MOVE_M = MOVE_M  # the moves it was trained on
+# The DQN's shield in missions: the mapper's collision distance, training's clearance (the robot's radius) plus
+# the mapper's collision margin. Known walls are about a voxel thicker than true ones, so a known clearance of
+# radius to radius + margin is often a true one under the mapper's: at the radius alone, with the best-position
+# planner on the suite, the policy's own moves collided 2.3 times per 100 steps, the planner's 0.4
+# (docs/decisions/0006-mission-shield-0.35.md).
+SHIELD_CLEARANCE_M = SHIELD_CLEARANCE + MapperConfig().collision_margin
 
 
 class RandomAgent:

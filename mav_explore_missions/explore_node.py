@@ -42,12 +42,14 @@ from mav_explore_missions.markers import mission_markers, path_message
 from mav_explore_missions.mission import Mission, MissionConfig
 from mav_explore_missions.ros_io import LiveMissionIO, RosMissionIO, ServerAgent
 from mav_explore_planning.planners import PLANNERS, make_planner, planning_clearance
+from mav_explore_rl.env_config import EnvConfig
 from mav_explore_rl.interface import GET_ACTION_SERVICE
 from mav_explore_ros.names import namespaced
-from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
+from mav_explore_ros.runtime import StartupError, declare, declare_settings, spin_node, stop_requested
 
 PUBLISH_EVERY = 10  # steps between path, marker and feedback publications
-NO_REVISIT_STEPS = 30  # the shipped model's (mav_explore_rl/models/dqn.json; EnvConfig's default)
+GOAL_SETTINGS = ("max_distance_m", "return_home")  # MissionConfig settings each Explore goal gives
+NO_REVISIT_STEPS = EnvConfig().no_revisit_steps  # the shipped model's (mav_explore_rl/models/dqn.json)
 
 
 class ExploreNode(Node):
@@ -63,9 +65,8 @@ class ExploreNode(Node):
                                                  "namespace of policy_server_node (agent dqn)"), GET_ACTION_SERVICE)
         self.planner_name = declare(self, "global_planner", "best-position",
                                     f"global planner: none, {', '.join(PLANNERS)}")
-        self.max_steps = declare(self, "max_steps", 3000, "step budget of a mission whose goal gives none", 1, 10**7)
-        self.stuck_steps = declare(self, "stuck_steps", 10, "steps without discoveries before the global planner "
-                                   "takes over", 1, 10**6)
+        # the mission's settings but those each goal gives (a goal's max_steps 0: this node's)
+        self.mission_settings = declare_settings(self, MissionConfig, skip=GOAL_SETTINGS)
         self.seed = declare(self, "seed", 0, "seed of the random agent", 0, 2**31 - 1)
         self.no_revisit_steps = declare(self, "no_revisit_steps", NO_REVISIT_STEPS, "agent dqn: mask the moves "
                                         "back to the robot's last poses, as the served model was trained (its "
@@ -161,9 +162,9 @@ class ExploreNode(Node):
     def _begin(self, goal_handle, goal) -> None:
         needed = planning_clearance(self.config)
         planner_name = goal.global_planner or self.planner_name
-        config = MissionConfig(max_steps=goal.max_steps or self.max_steps,
-                               max_distance_m=goal.max_distance_m or float("inf"), stuck_steps=self.stuck_steps,
-                               return_home=goal.return_home)
+        config = MissionConfig(**{**self.mission_settings, "max_steps": goal.max_steps or
+                                  self.mission_settings["max_steps"]},
+                               max_distance_m=goal.max_distance_m, return_home=goal.return_home)
         self.io = LiveMissionIO(self.transport, self.config.resolution, self.settle_scans) if self.mode == "live" \
             else RosMissionIO(self.transport, self.config.resolution)
         first = self.io.start()

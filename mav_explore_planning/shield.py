@@ -21,14 +21,19 @@ from collections import deque
 import numpy as np
 
 from mav_explore_mapper.commands import ACTION_DIRECTIONS
+from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.raycast import path_clearance
 
 ALL_ALLOWED = np.ones(4, dtype=bool)
 SAMPLE_EVERY_M = 0.05
+MOVE_M = MapperConfig().step_size  # the policy's moves: an action's default magnitude
+# What a move keeps from known obstacles in training (EnvConfig.shield_clearance): the robot's radius alone, the
+# planners' clearance. Measured to cell centres, a known wall's edge is about that far already (module docstring).
+SHIELD_CLEARANCE = MapperConfig().robot_radius
 
 
 def allowed_moves(esdf: np.ndarray, origin: tuple[float, float], resolution: float,
-                  position: tuple[float, float], needed_clearance: float, step: float = 0.5) -> np.ndarray:
+                  position: tuple[float, float], needed_clearance: float, step: float = MOVE_M) -> np.ndarray:
     """(4,) bool: the moves of `step` metres from `position` whose path keeps `needed_clearance` in the ESDF
     `esdf` (rows = y, the corner of cell (0, 0) at `origin`)."""
     x, y = position[0] - origin[0], position[1] - origin[1]
@@ -43,7 +48,7 @@ def allowed_moves(esdf: np.ndarray, origin: tuple[float, float], resolution: flo
     return allowed if allowed.any() else ALL_ALLOWED.copy()
 
 
-def allowed_from_output(output, needed_clearance: float, step: float = 0.5) -> np.ndarray:
+def allowed_from_output(output, needed_clearance: float, step: float = MOVE_M) -> np.ndarray:
     """allowed_moves on a mapper answer (StepOutput): its submap and the robot's pose."""
     return allowed_moves(output.esdf, output.submap_origin, output.resolution, output.pose[:2], needed_clearance,
                          step)
@@ -72,7 +77,7 @@ class RecentPositions:
     def add(self, pose) -> None:
         self._positions.append((float(pose[0]), float(pose[1])))
 
-    def mask(self, allowed: np.ndarray, position, step: float = 0.5) -> np.ndarray:
+    def mask(self, allowed: np.ndarray, position, step: float = MOVE_M) -> np.ndarray:
         """`allowed` less the moves of `step` metres from `position` that end within 5 cm of a recent position;
         `allowed` itself when that leaves none (a dead end is left the way the robot came)."""
         if not self._positions:

@@ -22,7 +22,7 @@ import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
-from mav_explore_rl.learner_config import LearnerConfig
+from mav_explore_rl.learner_config import saved_learner_config
 from mav_explore_rl.preprocessing import frame_channels
 
 FORMAT = "mav_explore_dqn/1"  # a policy checkpoint's (policy_checkpoint)
@@ -150,7 +150,7 @@ def load_policy(source: bytes | str | Path, version: int = 0) -> LoadedPolicy:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
         raise PolicyError(f"policy checkpoint {where} is not of format '{FORMAT}' (found {found!r})")
     try:
-        learner = DQNLearner(LearnerConfig(**state["config"]), *state["shape"])
+        learner = DQNLearner(saved_learner_config(state["config"]), *state["shape"])
         learner.online.load_state_dict(state["online"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise PolicyError(f"policy checkpoint {where} does not fit its own network: {exc}") from exc

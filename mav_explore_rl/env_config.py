@@ -10,47 +10,72 @@ from typing import Any
 
 import numpy as np
 
+from mav_explore_mapper.worlds import WorldSpecError, make_world
+from mav_explore_planning.shield import SHIELD_CLEARANCE
 from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD, frame_channels
+from mav_explore_ros.settings import check_settings, setting
 
-GENERATED_KINDS = ("primitives", "rooms", "maze", "forest")
+# The generated kinds the presets were tuned and evaluated on, and those of issue 29 that they were not (worlds.md).
+TUNED_KINDS = ("primitives", "rooms", "maze", "forest")
+UNTUNED_KINDS = ("office", "flat", "warehouse", "mine", "cave")
+GENERATED_KINDS = TUNED_KINDS + UNTUNED_KINDS
 # What a world spec of several kinds draws from, each new world: "mixed" the thesis-like pair the presets were
-# tuned on, "any" every generated kind.
-MIXTURES = {"mixed": ("primitives", "rooms"), "any": GENERATED_KINDS}
+# tuned on, "any" every tuned kind (the shipped model's evaluations were made on these, so the new kinds are
+# kinds of their own rather than members of a mixture).
+MIXTURES = {"mixed": ("primitives", "rooms"), "any": TUNED_KINDS}
+
+
+def check_world(world: str, resolution: float) -> None:
+    """WorldSpecError for a world spec the environment would refuse at its first reset (a mixture: each of its
+    kinds), naming every kind it takes: the generated ones, `map` and the mixtures."""
+    kind = world.partition(":")[0]
+    if kind not in GENERATED_KINDS + tuple(MIXTURES) + ("map",):
+        raise WorldSpecError(f"unknown world kind '{kind}' in spec '{world}' (known: "
+                             f"{', '.join(GENERATED_KINDS + ('map',) + tuple(MIXTURES))})")
+    for spec in MIXTURES.get(world, (world,)):
+        make_world(spec, resolution)
 
 
 @dataclass(frozen=True)
 class EnvConfig:
-    reward_scale: float = 100.0  # new voxels per unit of reward (the thesis scaled "in a magnitude of 100")
-    collision_reward: float = -1.0
-    idle_penalty: float = 0.01  # per step without discoveries (times the steps in a row when idle_penalty_grows)
-    idle_penalty_grows: bool = False
-    max_idle_steps: int = 30
-    max_consecutive_collisions: int = 5  # the episode ends when exceeded
-    limits_terminate: bool = False  # the idle and collision limits terminate (thesis) or truncate the episode
-    max_episode_steps: int = 500
-    world_change_steps: int = 1  # generated worlds change after this many steps (0: never; 1: every episode)
-    frames: int = 4
-    wall_threshold: float = DEFAULT_WALL_THRESHOLD
-    shield: bool = True  # mask the moves the known map already shows blocked
-    shield_clearance: float = 0.3  # what a move must keep from known obstacles (the planners' robot radius)
-    # The mission's regime: after this many steps in a row without discoveries the global planner (best-position)
-    # flies the robot on and the policy goes on from where it lands (0: never; missions hand over after 10).
-    handover_steps: int = 0
-    # Reward per metre that a step brings the robot closer to the nearest frontier, and cost per metre away
-    # (mav_explore_rl.shaping; 0: none, as in the thesis). 0.1: a 0.5 m step toward it earns 5 idle penalties.
-    # A small gain, with no_reverse only (docs/experiments/training-move-back.md).
-    frontier_shaping: float = 0.1
-    # Mask the move back to where the robot just came from, unless no other move is allowed: a greedy policy
-    # whose stacked frames stop changing loops back and forth between two cells.
-    no_reverse: bool = True
-    # A third channel in each frame: the robot's cells in its last `trail_steps` poses (preprocessing.PathTrail;
-    # 0: none, the thesis' two channels): the room it has flown through looks explored to it (docs/experiments/training-path-trail.md;
-    # 100 poses measured above 500).
-    trail_steps: int = 100
-    # Mask the moves back to where the robot was in its last `no_revisit_steps` poses, unless no other move is
-    # allowed (shield.RecentPositions: a greedy policy flew squares and longer loops until the idle limit; as
-    # many as that limit's steps, so no loop fits in it; 0: none; docs/experiments/training-loops.md).
-    no_revisit_steps: int = 30
+    reward_scale: float = setting(100.0, "new voxels per unit of reward (the thesis scaled \"in a magnitude of "
+                                         "100\")", 1e-6, 1e9)
+    collision_reward: float = setting(-1.0, "reward of a step that collides", -1e6, 1e6)
+    idle_penalty: float = setting(0.01, "penalty per step without discoveries (times the steps in a row when "
+                                        "idle_penalty_grows)", 0.0, 1e6)
+    idle_penalty_grows: bool = setting(False, "the idle penalty grows with the idle steps in a row")
+    max_idle_steps: int = setting(30, "steps in a row without discoveries that end the episode", 1, 10**9)
+    max_consecutive_collisions: int = setting(5, "collisions in a row beyond which the episode ends", 0, 10**9)
+    limits_terminate: bool = setting(False, "the idle and collision limits terminate (thesis) or truncate the "
+                                            "episode")
+    max_episode_steps: int = setting(500, "steps after which an episode is truncated", 1, 10**9)
+    world_change_steps: int = setting(1, "a generated world changes after this many steps (0: never; 1: every "
+                                         "episode)", 0, 10**12)
+    frames: int = setting(4, "frames per stacked observation", 1, 64)
+    wall_threshold: float = setting(float(DEFAULT_WALL_THRESHOLD), "colour below which a known cell is a wall", 1e-6,
+                                    255.0)
+    shield: bool = setting(True, "mask the moves the known map already shows blocked")
+    shield_clearance: float = setting(SHIELD_CLEARANCE, "what a move must keep from known obstacles in metres (the "
+                                                        "planners' robot radius)", 0.0, 100.0)
+    # The mission's regime: the policy goes on from where the global planner lands it.
+    handover_steps: int = setting(0, "steps in a row without discoveries after which the global planner "
+                                     "(best-position) flies the robot on (0: never; missions hand over after 10)",
+                                  0, 10**9)
+    # mav_explore_rl.shaping; 0.1: a 0.5 m step toward the frontier earns 5 idle penalties. A small gain, with
+    # no_reverse only (docs/experiments/training-move-back.md).
+    frontier_shaping: float = setting(0.1, "reward per metre a step brings the robot closer to the nearest "
+                                           "frontier, and cost per metre away (0: none, as in the thesis)", 0.0, 1e6)
+    # A greedy policy whose stacked frames stop changing loops back and forth between two cells.
+    no_reverse: bool = setting(True, "mask the move back to where the robot just came from, unless no other move "
+                                     "is allowed")
+    # preprocessing.PathTrail: the room it has flown through looks explored to it
+    # (docs/experiments/training-path-trail.md; 100 poses measured above 500).
+    trail_steps: int = setting(100, "a third channel in each frame: the robot's cells in its last trail_steps "
+                                    "poses (0: none, the thesis' two channels)", 0, 10**6)
+    # shield.RecentPositions: a greedy policy flew squares and longer loops until the idle limit; as many as that
+    # limit's steps, so no loop fits in it (docs/experiments/training-loops.md).
+    no_revisit_steps: int = setting(30, "mask the moves back to where the robot was in its last no_revisit_steps "
+                                        "poses, unless no other move is allowed (0: none)", 0, 10**6)
 
     @property
     def frame_channels(self) -> int:
@@ -77,6 +102,7 @@ class EnvConfig:
                 raise ValueError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.wall_threshold <= 255:
             raise ValueError(f"EnvConfig.wall_threshold must be in (0, 255], got {self.wall_threshold}")
+        check_settings(self, "EnvConfig setting")
 
 
 ENV_PRESETS = {

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from mav_explore_rl.action_masks import allowed_actions
-from mav_explore_rl.learner_config import LearnerConfig
+from mav_explore_rl.learner_config import LearnerConfig, saved_learner_config
 from mav_explore_rl.networks import QNetwork
 
 def linear_schedule(start: float, end: float, duration: float, step: int) -> float:
@@ -234,6 +234,6 @@ class DQNLearner:
 
     @classmethod
     def from_state(cls, state: dict, device: str = "cpu") -> "DQNLearner":
-        learner = cls(LearnerConfig(**state["config"]), *state["shape"], device=device)
+        learner = cls(saved_learner_config(state["config"]), *state["shape"], device=device)
         learner.load_state_dict(state)
         return learner

@@ -24,6 +24,7 @@ from mav_explore_msgs.msg import ActionCommand, PolicyWeights, StepResult
 from mav_explore_msgs.srv import GetAction
 from rclpy.node import Node
 
+from mav_explore_mapper.config import MapperConfig
 from mav_explore_mapper.interface import ACTION_TOPIC, LOCKSTEP_QOS, STEP_RESULT_TOPIC
 from mav_explore_planning.shield import bits_mask
 from mav_explore_rl.checkpoints import DEFAULT_MODEL, FORMAT, PolicyError, load_policy
@@ -31,9 +32,8 @@ from mav_explore_rl.driver import Driver
 from mav_explore_rl.env_config import EnvConfig
 from mav_explore_rl.interface import GET_ACTION_QOS, GET_ACTION_SERVICE, WEIGHTS_QOS, WEIGHTS_TOPIC
 from mav_explore_rl.policy_server import PolicyServer
-from mav_explore_rl.preprocessing import DEFAULT_WALL_THRESHOLD
 from mav_explore_ros.names import namespaced
-from mav_explore_ros.runtime import StartupError, declare, spin_node
+from mav_explore_ros.runtime import StartupError, declare, declare_settings, spin_node
 
 # A command published before the mapper's subscription has matched would be lost: it waits, checked this often.
 UNMATCHED_RETRY_S = 0.2
@@ -44,18 +44,15 @@ class PolicyServerNode(Node):
         super().__init__("policy_server_node")
         checkpoint = declare(self, "checkpoint", "shipped", "policy to serve at start: 'shipped' (the model in "
                              "this package), a model.pt of mav-explore train, or 'none' (wait for trainer_node)")
-        frames = declare(self, "frames", 4, "frames per stacked observation (the environment's)", 1, 64)
-        size = declare(self, "submap_size", 128, "cells per side of the submaps served", 8, 4096)
-        wall_threshold = declare(self, "wall_threshold", float(DEFAULT_WALL_THRESHOLD),
-                                 "colour below which a known cell is a wall (the environment's)", 1.0, 255.0)
+        # what the observations are made of: the environment's and the mapper's settings
+        seen = declare_settings(self, EnvConfig, only=("frames", "wall_threshold", "trail_steps"))
+        (size,) = declare_settings(self, MapperConfig, only=("submap_size",)).values()
         drive = declare(self, "drive", False, "follow the mapper's step_result and publish its next action")
         mapper_namespace = declare(self, "mapper_namespace", "", "namespace of the mapper to drive")
-        trail_steps = declare(self, "trail_steps", EnvConfig().trail_steps, "poses of the robot's path drawn in "
-                              "each frame (the environment's EnvConfig.trail_steps; 0: none)", 0, 10**6)
         threads = declare(self, "torch_threads", 1, "threads torch may use per request", 1, 256)
         import torch  # why: torch loads here, under the node's own signal handling, not at import (see main)
         torch.set_num_threads(threads)
-        self.server = PolicyServer(frames, size, wall_threshold, trail_steps)
+        self.server = PolicyServer(seen["frames"], size, seen["wall_threshold"], seen["trail_steps"])
         if checkpoint == "shipped":
             checkpoint = str(DEFAULT_MODEL)
         if checkpoint not in ("", "none"):

@@ -9,13 +9,12 @@ It paces its actors instead of losing their batches: after every batch it publis
 batches), and an actor more than its `max_batches_ahead` ahead waits for it. Batches waiting to be taken queue
 in the subscription (TRANSITIONS_QOS depth): keep actors x (max_batches_ahead + 1) within it.
 
-Its learner settings are the LearnerConfig fields, under the same names as in config/trainer_default.yaml:
-`trainer_node --ros-args --params-file config/trainer_default.yaml`.
+Its learner settings are the LearnerConfig fields, their defaults the network `mav-explore train` trains; a preset
+gives its changes: `trainer_node --ros-args --params-file config/trainer_thesis.yaml`.
 """
 from __future__ import annotations
 
 import array
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -25,6 +24,7 @@ from mav_explore_msgs.msg import PolicyWeights, TrainerProgress, TransitionBatch
 from rclpy.node import Node
 from std_msgs.msg import Header
 
+from mav_explore_mapper.config import MapperConfig
 from mav_explore_rl.checkpoints import PolicyError
 from mav_explore_rl.env_config import EnvConfig
 from mav_explore_rl.interface import PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_QOS, TRANSITIONS_TOPIC, WEIGHTS_QOS, \
@@ -32,30 +32,7 @@ from mav_explore_rl.interface import PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_Q
 from mav_explore_rl.learner_config import LearnerConfig
 from mav_explore_rl.preprocessing import frame_channels
 from mav_explore_rl.transitions import Records
-from mav_explore_ros.runtime import StartupError, declare, spin_node
-
-LEARNER_DESCRIPTIONS = {
-    "gamma": "discount factor", "learning_rate": "Adam learning rate",
-    "learning_rate_final_fraction": "share of learning_rate it falls to, linearly, over total_steps (1: constant)",
-    "batch_size": "transitions per update",
-    "buffer_size": "replay capacity in transitions", "learning_starts": "environment steps before the first update",
-    "train_freq": "environment steps (over all actors) per update",
-    "target_update": "environment steps between target network syncs",
-    "total_steps": "steps the epsilon, beta and learning-rate schedules are spread over",
-    "exploration_fraction": "share of total_steps over which epsilon falls (epsilon-greedy only)",
-    "exploration_initial_eps": "epsilon at the start", "exploration_final_eps": "epsilon at the end",
-    "double": "double Q-learning", "dueling": "dueling value/advantage heads",
-    "noisy": "noisy linear layers (then epsilon is 0)", "sigma0": "initial noise scale of the noisy layers",
-    "prioritized": "prioritized replay", "alpha": "priority exponent",
-    "beta0": "importance-weight exponent at the start (annealed to 1)", "n_step": "steps of the n-step returns",
-    "atoms": "1: one Q-value per action; 51: C51", "v_min": "C51 support minimum", "v_max": "C51 support maximum",
-    "max_grad_norm": "gradient norm clip", "observation": "'thesis' (images) or 'extended' (+ last action, collision)",
-    "mask_refused": "never choose a move just refused", "pool": "max-pooling of the window before the torso",
-    "hidden": "units of the hidden layers of the heads",
-    "centre": "also the window's centre at full resolution", "demo_margin": "DQfD's expert margin",
-    "demo_weight": "weight of the large-margin loss on demonstrations",
-}
-
+from mav_explore_ros.runtime import StartupError, declare, declare_settings, spin_node
 
 def batch_records(msg: TransitionBatch):
     return Records(np.frombuffer(msg.frames, dtype=np.uint8), np.frombuffer(msg.actions, dtype=np.int8),
@@ -68,25 +45,20 @@ def batch_records(msg: TransitionBatch):
 class TrainerNode(Node):
     def __init__(self) -> None:
         super().__init__("trainer_node")
-        settings = {f.name: declare(self, f.name, f.default, LEARNER_DESCRIPTIONS[f.name])
-                    for f in dataclasses.fields(LearnerConfig)}
+        settings = declare_settings(self, LearnerConfig)
         output = declare(self, "output", "", "folder for checkpoint.pt and model.pt ('': none written)")
         self.publish_every = declare(self, "publish_every", 100, "updates between weight publications", 1, 10**9)
         self.checkpoint_every = declare(self, "checkpoint_every", 25_000,
                                         "environment steps between checkpoints (0: only at exit)", 0, 10**12)
         actors = declare(self, "actors", 8, "most actors (env_nodes) whose transitions are taken", 1, 1024)
-        frames = declare(self, "frames", 4, "frames per stacked observation (the environment's)", 1, 64)
-        size = declare(self, "submap_size", 128, "cells per side of the actors' submaps", 8, 4096)
+        # what the actors' observations are made of: the environment's and the mapper's settings
+        (frames,) = declare_settings(self, EnvConfig, only=("frames",)).values()
+        (size,) = declare_settings(self, MapperConfig, only=("submap_size",)).values()
         seed = declare(self, "seed", 0, "seed of the network and the replay sampling", 0, 2**31 - 1)
         threads = declare(self, "torch_threads", 1, "threads torch may use for updates", 1, 256)
-        rules = EnvConfig()  # env_node's
-        no_reverse = declare(self, "no_reverse", rules.no_reverse, "the actors mask the move back (env_node's "
-                             "default rules): its models say so, and missions serve them so")
-        trail_steps = declare(self, "trail_steps", rules.trail_steps, "poses of the path trail in the actors' "
-                              "frames (env_node's default rules; 0: none): its models say so", 0, 10**6)
-        no_revisit_steps = declare(self, "no_revisit_steps", rules.no_revisit_steps, "the actors mask the moves "
-                                   "back to their last poses (env_node's default rules; 0: none): its models say "
-                                   "so, and missions serve them so", 0, 10**6)
+        # env_node's rules, which its models say they were trained under and missions serve them with
+        rules = declare_settings(self, EnvConfig, only=("no_reverse", "trail_steps", "no_revisit_steps"))
+        trail_steps = rules["trail_steps"]
         try:
             config = LearnerConfig(**settings)
         except ValueError as exc:
@@ -98,7 +70,8 @@ class TrainerNode(Node):
         torch.set_num_threads(threads)
         try:
             self.trainer = StreamTrainer(config, (frame_channels(trail_steps), size, size), frames, actors,
-                                         self.publish_every, seed, no_reverse, trail_steps, no_revisit_steps)
+                                         self.publish_every, seed, rules["no_reverse"], trail_steps,
+                                         rules["no_revisit_steps"])
         except ValueError as exc:
             raise StartupError(f"trainer settings refused: {exc}") from exc
         self.output = Path(output) if output else None

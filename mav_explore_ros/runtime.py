@@ -8,7 +8,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -17,6 +17,8 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+
+from mav_explore_ros.settings import settings_of
 
 
 DRAIN_LIMIT_S = 1.0  # nodes exit within 2 s of a signal under load, draining and closing included
@@ -83,6 +85,29 @@ def declare(node: Node, name: str, default: Any, description: str, low: float | 
             raise StartupError(f"parameter '{name}' is a floating-point number{allowed}: write it with a decimal "
                                f"point (e.g. 1.0, not 1); {exc}") from exc
         raise StartupError(f"parameter '{name}' refused: {exc}{allowed}") from exc
+
+
+def declare_settings(node: Node, config_class, skip: Iterable[str] = (), dynamic: Iterable[str] = (),
+                     only: Iterable[str] | None = None) -> dict[str, Any]:
+    """Declare a parameter for every setting of `config_class` (mav_explore_ros.settings), or those in `only`, but
+    `skip`, with the field's default, description and range; the values given, by name. A string outside the
+    field's choices is refused here, naming them; the other checks are the config's own (its constructor)."""
+    values = {}
+    fields = settings_of(config_class)
+    unknown = set(only or ()) - set(fields)
+    if unknown:
+        raise ValueError(f"{config_class.__name__} has no settings {sorted(unknown)}")
+    for name, spec in fields.items():
+        if name in skip or (only is not None and name not in only):
+            continue
+        meta = spec.metadata
+        choices = meta["choices"]
+        description = meta["description"] + (f" (one of: {', '.join(choices)})" if choices else "")
+        value = declare(node, name, spec.default, description, meta["low"], meta["high"], dynamic=name in dynamic)
+        if choices and value not in choices:
+            raise StartupError(f"parameter '{name}' must be one of {', '.join(choices)}, got {value!r}")
+        values[name] = value
+    return values
 
 
 _stop = threading.Event()

@@ -18,10 +18,11 @@ from mav_explore_mapper.cells import FREE, OCCUPIED, UNKNOWN
 from mav_explore_mapper.client import MapperUnavailable
 from mav_explore_mapper.commands import StepOutput
 from mav_explore_mapper.config import MapperConfig
+from mav_explore_mapper.worlds import WorldSpecError
 from mav_explore_planning.shield import RecentPositions, without_reverse
 import mav_explore_rl  # noqa: F401  (registers MavExplore-v0)
 from mav_explore_rl.env import MavExploreEnv
-from mav_explore_rl.env_config import ENV_PRESETS, EnvConfig
+from mav_explore_rl.env_config import ENV_PRESETS, GENERATED_KINDS, MIXTURES, UNTUNED_KINDS, EnvConfig, check_world
 from mav_explore_rl.episode_rules import EpisodeRules, step_reward
 from mav_explore_rl.preprocessing import FrameStack, colour_map, normalise_esdf, observation_frame, wall_level
 
@@ -324,6 +325,23 @@ def test_worlds_change_on_schedule_and_seeds_fix_everything():
     obs_b, info_b = again.reset(seed=4)
     assert info_a["world"] == info_b["world"] == first and (obs_a == obs_b).all()
     assert (info_a["pose"] == info_b["pose"]).all()
+
+
+@pytest.mark.parametrize("kind", UNTUNED_KINDS)
+def test_the_new_generated_kinds_draw_a_new_world_each_episode(kind):
+    env = MavExploreEnv(world=kind, max_episode_steps=2)
+    _, info = env.reset(seed=1)
+    first = info["world"]
+    run(env, [UP, RIGHT])
+    _, info = env.reset()
+    assert first.startswith(f"{kind}:seed=") and info["world"].startswith(f"{kind}:seed=") and info["world"] != first
+
+
+def test_an_unknown_world_kind_is_refused_naming_every_kind_the_environment_takes():
+    with pytest.raises(WorldSpecError) as refused:
+        check_world("romos", MapperConfig().resolution)
+    for kind in (*GENERATED_KINDS, "map", *MIXTURES):
+        assert kind in str(refused.value)
 
 
 def test_registered_checked_and_vectorised():

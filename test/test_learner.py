@@ -63,7 +63,8 @@ def greedy_return(learner: DQNLearner) -> float:
 
 
 CONFIG = LearnerConfig(learning_rate=1e-3, buffer_size=5_000, learning_starts=200, train_freq=1, target_update=100,
-                       total_steps=1_500, exploration_fraction=0.3, noisy=False, n_step=3, pool=1, hidden=64)
+                       total_steps=1_500, exploration_fraction=0.3, noisy=False, n_step=3, pool=1, centre=False,
+                       hidden=64)  # the 16-cell chain seen whole: no pooled window, so no centre view beside it
 
 
 def train_chain(config: LearnerConfig, seed: int = 0, sabotage=None) -> DQNLearner:
@@ -275,7 +276,7 @@ def test_mav_explore_train_stops_on_sigterm_with_a_checkpoint_and_resumes_from_i
     finally:
         if run.poll() is None:
             run.kill()
-    assert run.returncode == 0 and "interrupted: writing a checkpoint" in out, err[-2000:]
+    assert run.returncode == 130 and "interrupted: writing a checkpoint" in out, err[-2000:]
     state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
     stopped_at = state["learner"]["steps"]
     assert 0 < stopped_at < 1_000_000 and (tmp_path / "run" / "model.pt").is_file()
@@ -309,7 +310,7 @@ def test_a_ctrl_c_to_an_async_run_writes_its_checkpoint_and_leaves_no_worker(tmp
         if run.poll() is None:
             os.killpg(run.pid, signal.SIGKILL)
             run.wait()
-    assert run.returncode == 0 and "interrupted: writing a checkpoint" in out, err[-2000:]
+    assert run.returncode == 130 and "interrupted: writing a checkpoint" in out, err[-2000:]
     assert "Traceback" not in err, err[-2000:]
     assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["learner"]["steps"] > 0
     with pytest.raises(ProcessLookupError):  # the workers were closed with the run

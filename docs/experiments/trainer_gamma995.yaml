@@ -1,24 +1,5 @@
 # Ablation of the default preset: gamma 0.995 instead of 0.99 (a horizon of about 200 steps instead of 100: the
 # rooms behind a door pay far ahead). mav-explore train --config docs/experiments/trainer_gamma995.yaml
-# mav-explore train   |   trainer_node --ros-args --params-file config/trainer_default.yaml
 trainer_node:
   ros__parameters:
     gamma: 0.995
-    learning_rate: 0.0001
-    buffer_size: 200000
-    train_freq: 4
-    batch_size: 32
-    target_update: 2000
-    learning_starts: 5000
-    prioritized: true
-    alpha: 0.6
-    beta0: 0.4
-    double: true
-    dueling: true
-    noisy: true
-    sigma0: 0.5
-    n_step: 3
-    atoms: 1
-    max_grad_norm: 10.0
-    pool: 4
-    centre: true
