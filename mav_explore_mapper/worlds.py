@@ -405,6 +405,12 @@ def _strip_rooms(rng: np.random.Generator, x0: float, y0: float, x1: float, y1: 
     return rooms
 
 
+def _check_room_fits_door(min_room: float, door_width: float, wall: float, resolution: float) -> None:
+    """WorldSpecError unless the smallest room's wall holds a door with a cell of wall either side."""
+    if min_room < door_width + 2 * wall + 2 * resolution:
+        raise WorldSpecError(f"option 'min_room' {min_room} m leaves no wall long enough for a {door_width} m door")
+
+
 def office_layout(seed: int, resolution: float = 0.2, width: float = 36.0, height: float = 24.0,
                   corridors: int = 1, corridor_width: float = 2.0, door_width: float = 1.0, wall: float = 0.15,
                   min_room: float = 2.5, max_room: float = 5.0, closed: float = 0.3,
@@ -416,9 +422,7 @@ def office_layout(seed: int, resolution: float = 0.2, width: float = 36.0, heigh
     _fraction(closed=closed, extra_doors=extra_doors)
     if corridors not in (1, 2):
         raise WorldSpecError(f"option 'corridors' must be 1 or 2, got {corridors}")
-    if min_room < door_width + 2 * wall + 2 * resolution:
-        raise WorldSpecError(f"option 'min_room' {min_room} m leaves no wall long enough for a "
-                             f"{door_width} m door")
+    _check_room_fits_door(min_room, door_width, wall, resolution)
     if 3 * min_room + corridor_width > min(width, height) if corridors == 2 else 2 * min_room + corridor_width > height:
         raise WorldSpecError(f"a {width} m x {height} m office has no room for {corridors} corridor(s) of "
                              f"{corridor_width} m between rooms of {min_room} m (options 'width', 'height')")
@@ -465,9 +469,7 @@ def flat_layout(seed: int, resolution: float = 0.2, width: float = 24.0, height:
     _positive(hall_width=hall_width, door_width=door_width, wall=wall)
     _ordered("min_room", min_room, "max_room", max_room)
     _fraction(closed=closed, extra_doors=extra_doors)
-    if min_room < door_width + 2 * wall + 2 * resolution:
-        raise WorldSpecError(f"option 'min_room' {min_room} m leaves no wall long enough for a "
-                             f"{door_width} m door")
+    _check_room_fits_door(min_room, door_width, wall, resolution)
     if 2 * min_room + hall_width > height or 3 * min_room > width:
         raise WorldSpecError(f"a {width} m x {height} m flat has no room for a {hall_width} m hall between rooms "
                              f"of {min_room} m (options 'width', 'height')")

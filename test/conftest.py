@@ -72,3 +72,14 @@ def start_node(tmp_path, ros):
     yield start
     for process in started:
         process.stop()
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Torch on one thread for a module's tests: tiny networks, where threads cost more than they give, and results
+    that stay reproducible."""
+    import torch  # only the modules that ask for this fixture pay for torch
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -99,12 +99,7 @@ def train_chain(config: LearnerConfig, seed: int = 0, sabotage=None) -> DQNLearn
     return learner
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # tiny networks: threads cost more than they give, and results stay reproducible
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 # Noisy nets with 1-step returns explore by their noise alone and carry the +1 back one cell per update: at 1,500

@@ -30,12 +30,7 @@ from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, pre
 DEFAULT = load_learner_config(preset_path("default"))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_before_learning_starts_the_acting_network_tries_all_four_moves():

@@ -11,7 +11,6 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-import torch
 
 from conftest import ros2_run_path
 from mav_explore_rl import evaluation, reports
@@ -24,12 +23,7 @@ INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command that Ctrl-C ende
 TIMEOUT_S = 600
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def train_command(*args: str) -> list[str]:
