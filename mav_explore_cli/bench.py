@@ -32,7 +32,7 @@ from mav_explore_rl.env import MavExploreEnv
 from mav_explore_rl.env_config import EnvConfig
 from mav_explore_rl.learner import DQNLearner
 from mav_explore_rl.replay import ReplayBuffer
-from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path
+from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path, replay_trail
 
 
 def _time_core_steps(spec: str, steps: int, seed: int = 0, label: str = "") -> np.ndarray:
@@ -183,13 +183,16 @@ def learner(steps: int) -> dict:
     rng = np.random.default_rng(0)
     rules, config = EnvConfig(), load_learner_config(preset_path("default"))
     frame_shape = (rules.frame_channels, 128, 128)
-    replay = ReplayBuffer(20_000, frame_shape=frame_shape, frames=rules.frames, n_step=config.n_step, actors=1)
+    replay = ReplayBuffer(20_000, frame_shape=frame_shape, frames=rules.frames, n_step=config.n_step, actors=1,
+                          **replay_trail(rules))
     frames = (rng.random((64,) + frame_shape) < 0.3).astype(np.uint8) * 255
-    replay.start_episode(0, frames[0])
+    # a random walk of 0.4 m steps (two cells) for the trails the replay redraws
+    corners = np.cumsum(rng.choice([-0.4, 0.4], size=(5_001, 2)) * (rng.random((5_001, 1)) < 0.5), axis=0)
+    replay.start_episode(0, frames[0], corner=corners[0])
     for i in range(5_000):
-        replay.add(0, i % 4, 0.1, frames[i % 64], False, i % 500 == 499, i % 4, False)
+        replay.add(0, i % 4, 0.1, frames[i % 64], False, i % 500 == 499, i % 4, False, next_corner=corners[i + 1])
         if i % 500 == 499:
-            replay.start_episode(0, frames[(i + 1) % 64])
+            replay.start_episode(0, frames[(i + 1) % 64], corner=corners[i + 1])
     sample_ms = np.empty(steps)
     for i in range(steps):
         start = time.perf_counter_ns()
@@ -206,7 +209,8 @@ def learner(steps: int) -> dict:
         start = time.perf_counter_ns()
         dqn.update(batch)
         update_ms[i] = (time.perf_counter_ns() - start) / 1e6
-    stored = ReplayBuffer.bytes_needed(1_000_000, frame_shape, rules.frames, config.n_step)
+    stored = ReplayBuffer.bytes_needed(1_000_000, frame_shape, rules.frames, config.n_step,
+                                       trail_steps=replay.trail_steps)
     return {"policy_ms_p50": round(float(np.percentile(decide_ms, 50)), 3),
             "policy_ms_p99": round(float(np.percentile(decide_ms, 99)), 3),
             "update_ms_batch32": round(float(np.median(update_ms)), 2),

@@ -94,9 +94,10 @@ class MavExploreEnv(gym.Env):
     observable from where the robot can go), `coverage_connected` (of every free cell connected to the spawn),
     `allowed` ((4,) bool: the shield's moves, all four without it, less the move the mapper just refused or else,
     under `no_reverse`, the move back, less the moves back to the last `no_revisit_steps` poses; a mask that
-    would leave no move is not applied), `pose` (x, y, yaw), `known_voxels`, `episode_step`, `idle_steps`,
-    `last_action` (-1 after reset), `world` (the episode's spec) and `planned_steps` (steps the planner flew
-    in this step, with `handover_steps`).
+    would leave no move is not applied), `pose` (x, y, yaw), `submap_origin` (the corner (x, y) of the newest
+    frame's window: its trail is drawn from these, and the replay redraws it from them), `known_voxels`,
+    `episode_step`, `idle_steps`, `last_action` (-1 after reset), `world` (the episode's spec) and
+    `planned_steps` (steps the planner flew in this step, with `handover_steps`).
 
     ## Rule Sets
 
@@ -261,7 +262,8 @@ class MavExploreEnv(gym.Env):
         return {"new_voxels": output.new_voxels, "collision": output.collision, "coverage": output.coverage,
                 "allowed": self.allowed(output),
                 "coverage_connected": output.coverage_connected,
-                "pose": np.array(output.pose), "known_voxels": output.known_voxels,
+                "pose": np.array(output.pose), "submap_origin": np.array(output.submap_origin, dtype=np.float64),
+                "known_voxels": output.known_voxels,
                 "episode_step": self.rules.steps, "idle_steps": self.rules.idle_steps,
                 "last_action": self._last_action, "world": self._episode_world, "planned_steps": planned}
 

@@ -91,6 +91,36 @@ def _draw_trail(cells, out):
                     out[r, c] = 255
 
 
+@njit(cache=True)
+def _draw_packed_trails(corners, steps, resolution, size, out):
+    """PathTrail's drawing for many frames at once, into packed bits (np.packbits order, the first cell of a row
+    in the top bit of its byte): frame p of stack b is the trail of corners[b, p : p + steps], its own corner
+    the last. The offsets are computed as PathTrail.frame computes them, so the cells are the same."""
+    half = size // 2
+    row_bytes = size // 8
+    for b in range(out.shape[0]):
+        for p in range(out.shape[1]):
+            now_x, now_y = corners[b, p + steps - 1, 0], corners[b, p + steps - 1, 1]
+            for k in range(p, p + steps):
+                row = half + np.int64(np.rint((corners[b, k, 1] - now_y) / resolution))
+                col = half + np.int64(np.rint((corners[b, k, 0] - now_x) / resolution))
+                if 0 <= row < size and 0 <= col < size:
+                    for r in range(max(row - _FOOTPRINT_REACH, 0), min(row + _FOOTPRINT_REACH + 1, size)):
+                        for c in range(max(col - _FOOTPRINT_REACH, 0), min(col + _FOOTPRINT_REACH + 1, size)):
+                            out[b, p, r * row_bytes + c // 8] |= np.uint8(0x80 >> (c % 8))
+
+
+def draw_packed_trails(corners: np.ndarray, steps: int, resolution: float, size: int, out: np.ndarray) -> None:
+    """The path trails of stacks of frames, bit-packed into `out` ((B, frames, size * size / 8) uint8, zeroed),
+    from the window corners (x, y) of each stack's frames and the `steps` - 1 before its oldest ((B, frames +
+    steps - 1, 2) float64, oldest first; an episode's first corner repeated where it is shorter): the replay's
+    redrawing of what PathTrail drew."""
+    if corners.shape[:2] != (out.shape[0], out.shape[1] + steps - 1) or size % 8:
+        raise ValueError(f"corners {corners.shape} do not give trails of {steps} poses for {out.shape[:2]} frames, "
+                         f"or rows of {size} cells are not whole bytes")
+    _draw_packed_trails(np.ascontiguousarray(corners, dtype=np.float64), steps, float(resolution), size, out)
+
+
 class PathTrail:
     """The cells of the window where the robot was in its last `steps` poses, its current one included.
 

@@ -11,25 +11,38 @@ its episode (the first frame links to itself), the link to the next one, the ser
 stack needs, and the transition that leaves it: action, reward and, once known, its n-step return, successor
 and step count.
 
-Stacks are rebuilt at sample time by following the previous-frame links, one vectorised step per stack
-position over the whole batch. A first frame links to itself, so a stack of an episode shorter than the stack
-repeats the first frame at its oldest positions, exactly as the environment's FrameStack fills it at a reset,
+Path trails. With `trail_steps` (the frames' last channel is the robot's path trail, preprocessing.PathTrail)
+the trail is not stored: it is a function of the poses, so a slot keeps the corner of its frame's window (the
+`submap_origin` the trail is drawn from) instead, and the trail channel of every frame of a sampled stack is
+redrawn from the corners of the `trail_steps` frames up to it in its episode (preprocessing.draw_packed_trails,
+straight into packed bits), the very computation PathTrail does: the same bytes the environment put there. The
+stored frame is the map channels alone, 4,096 bytes instead of 6,144. A first frame links to itself, so the
+trail of an episode's early frames repeats its first corner, which draws the same cells as PathTrail's shorter
+history. The learner graph's replay (stream_trainer) still stores the trail: the transitions on the wire carry
+no corners yet.
+
+Stacks are rebuilt at sample time by following the previous-frame links (a compiled walk over the batch: with
+a trail it is a hundred links per stack). A first frame links to itself, so a stack of an episode shorter than
+the stack repeats the first frame at its oldest positions, exactly as the environment's FrameStack fills it at a reset,
 and a link never leaves its episode: no frame of the episode before, nor of another actor (vector environments
 write interleaved into one ring, each actor's links running through its own frames only).
 
 Which transitions may be sampled. A transition is sampleable when its n-step successor exists (n more frames,
 or fewer when the episode ended first) and every frame that its stack and its successor's stack need is still
 in the ring; the successor is newer than the transition, so that is the case while the oldest frame of the
-transition's own stack is. Unsampleable transitions have priority 0 in the sum tree, and the tree is also what
-uniform replay samples from (priority 1 for every sampleable transition), so one mechanism excludes them for
-both. When a write overwrites a frame, the transitions whose stacks hold it (that frame and its next frames-1
-successors, found through the next links) get priority 0 at once; an n-step return is finalised when its last
-step arrives or its episode ends. Indices handed out by `sample` are frame serials, so `update_priorities`
+transition's own stack is. "Needs" counts the frames the trails of its stack are drawn from: the stack's
+oldest frame and the trail_steps - 1 before it in the episode, so a transition whose trail reaches into
+overwritten slots (whose corners are another frame's now) is not sampled either. Unsampleable transitions
+have priority 0 in the sum tree, and the tree is also what uniform replay samples from (priority 1 for every
+sampleable transition), so one mechanism excludes them for both. When a write overwrites a frame, the
+transitions whose stacks hold it (that frame and its next frames-1 successors, found through the next links,
+and with a trail the trail_steps - 1 after those) get priority 0 at once; an n-step return is finalised when
+its last step arrives or its episode ends. Indices handed out by `sample` are frame serials, so `update_priorities`
 drops the ones whose slot has been written over since, instead of giving their TD error to a newer transition.
 
 The ring has a few slots more than `capacity`: the frames whose transitions are still waiting for their n-step
-successor and the oldest ones whose stacks lost a frame, so that about `capacity` transitions stay sampleable
-(less when episodes are short: an episode's last frame starts no transition).
+successor and the oldest ones whose stacks (or trails) lost a frame, so that about `capacity` transitions stay
+sampleable (less when episodes are short: an episode's last frame starts no transition).
 
 Priorities (Schaul et al., 2016): p = (|TD error| + eps) ** alpha, new transitions at the largest priority
 given so far (1 before the first update), P(i) = p_i / sum p, importance weights (N P(i)) ** -beta normalised
@@ -49,6 +62,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
+
+from mav_explore_rl.preprocessing import draw_packed_trails
 
 MEMINFO = Path("/proc/meminfo")
 ALL_MOVES = 0b1111
@@ -69,6 +85,10 @@ _SLOT_FIELDS = (
     ("steps", np.uint8),         # 0 while the n-step return is not known yet
     ("terminated", np.bool_),    # the episode terminated within `steps` (no bootstrap)
 )
+
+
+# The configuration of a replay saved before the settings were there (trails were stored in the frames then).
+_BEFORE_TRAILS = {"trail_steps": 0, "resolution": 0.0}
 
 
 def available_memory_bytes() -> int:
@@ -172,6 +192,49 @@ class SumTree:
         return self.find((np.arange(count) + rng.random(count)) * segment)
 
 
+# The link walks, compiled: with a trail they are a hundred links long, which in Python took longer than the
+# rest of a write, and than the rest of a sample.
+@njit(cache=True)
+def _later_slots(next_links, serial, count, slots):
+    """The slots of the up to `count` frames after `serial` in its episode, following the next links."""
+    found = np.empty(count, dtype=np.int64)
+    n = 0
+    for _ in range(count):
+        serial = next_links[serial % slots]
+        if serial < 0:
+            break
+        found[n] = serial % slots
+        n += 1
+    return found[:n]
+
+
+@njit(cache=True)
+def _oldest_needed(prev_links, serial, count, slots, first_stored):
+    """The serial `count` frames before `serial` in its episode (its first, when it is shorter), or the first
+    link that leads out of the ring (before `first_stored`): a stack that needs it can never be rebuilt."""
+    oldest = serial
+    for _ in range(count):
+        earlier = prev_links[oldest % slots]
+        if earlier == oldest:
+            break
+        oldest = earlier
+        if oldest < first_stored:
+            break
+    return oldest
+
+
+@njit(cache=True)
+def _chains(prev_links, serials, length, slots):
+    """(len(serials), length): each serial and the `length` - 1 frames before it in its episode, oldest first."""
+    chain = np.empty((len(serials), length), dtype=np.int64)
+    for b in range(len(serials)):
+        serial = serials[b]
+        for position in range(length - 1, -1, -1):
+            chain[b, position] = serial
+            serial = prev_links[serial % slots]
+    return chain
+
+
 @dataclass
 class Batch:
     observations: np.ndarray        # (B, frames * C, H, W) uint8 0/255: s_t as the environment returned it
@@ -208,14 +271,23 @@ class ReplayBuffer:
 
     def __init__(self, capacity: int, frame_shape: tuple[int, ...] = (2, 128, 128), frames: int = 4,
                  n_step: int = 1, gamma: float = 0.99, prioritized: bool = True, alpha: float = 0.6,
-                 beta0: float = 0.4, eps: float = 1e-6, actors: int = 1):
+                 beta0: float = 0.4, eps: float = 1e-6, actors: int = 1, trail_steps: int = 0,
+                 resolution: float = 0.0):
+        """`trail_steps` > 0: the frames' last channel is a path trail of that many poses, redrawn at sample time
+        from the window corners given to `start_episode` and `add` (in metres, cells of `resolution` metres)."""
         if capacity < 1 or frames < 1 or actors < 1 or not 1 <= n_step <= np.iinfo(np.uint8).max:
             raise ValueError(f"capacity, frames and actors must be >= 1 and n_step in 1..255, got {capacity}, "
                              f"{frames}, {actors} and {n_step}")
         if not (0 <= gamma <= 1 and alpha >= 0 and 0 <= beta0 <= 1 and eps > 0):
             raise ValueError("need 0 <= gamma <= 1, alpha >= 0, 0 <= beta0 <= 1 and eps > 0 (eps keeps every "
                              "sampleable transition's priority above 0)")
-        needed = self.bytes_needed(capacity, frame_shape, frames, n_step, actors)
+        if trail_steps < 0 or (trail_steps and not (resolution > 0 and len(frame_shape) == 3 and frame_shape[0] >= 2
+                                                     and frame_shape[1] == frame_shape[2]
+                                                     and frame_shape[1] * frame_shape[2] % 8 == 0)):
+            raise ValueError(f"a redrawn trail needs a resolution > 0 and square frames of whole bytes per channel, "
+                             f"the trail last: got trail_steps {trail_steps}, resolution {resolution} and frames "
+                             f"{tuple(frame_shape)}")
+        needed = self.bytes_needed(capacity, frame_shape, frames, n_step, actors, trail_steps)
         available = available_memory_bytes()
         if needed > available:
             raise ReplayMemoryError(
@@ -232,9 +304,14 @@ class ReplayBuffer:
         self.beta0 = beta0
         self.eps = eps
         self.actors = actors
-        self.slots = self._slots(capacity, frames, n_step, actors)
+        self.trail_steps = trail_steps
+        self.resolution = float(resolution) if trail_steps else 0.0
+        self._history = self._earlier_frames(frames, trail_steps)
+        self.slots = self._slots(capacity, frames, n_step, actors, trail_steps)
         self._frame_size = int(np.prod(frame_shape))
-        self._packed = np.zeros((self.slots, self._packed_bytes(frame_shape)), dtype=np.uint8)
+        self._packed = np.zeros((self.slots, self._packed_bytes(self._stored_shape(frame_shape, trail_steps))),
+                                dtype=np.uint8)
+        self._corners = np.zeros((self.slots, 2) if trail_steps else (0, 2), dtype=np.float64)
         self._fields = {name: np.zeros(self.slots, dtype=dtype) for name, dtype in _SLOT_FIELDS}
         self._tree = SumTree(self.slots)
         self._written = 0                                   # frames written so far: the next frame's serial
@@ -243,10 +320,21 @@ class ReplayBuffer:
 
     # ----------------------------------------------------------------------------------------------- sizing
     @staticmethod
-    def _slots(capacity: int, frames: int, n_step: int, actors: int) -> int:
+    def _earlier_frames(frames: int, trail_steps: int) -> int:
+        """How many frames before a stack's newest one in its episode the stack is rebuilt from (its trails'
+        included)."""
+        return frames - 1 + max(trail_steps - 1, 0)
+
+    @staticmethod
+    def _slots(capacity: int, frames: int, n_step: int, actors: int, trail_steps: int = 0) -> int:
         """`capacity` plus, per actor, the frames waiting for their n-step successor and those at the ring's
-        tail whose stacks lost a frame."""
-        return capacity + actors * (n_step + frames)
+        tail whose stacks (or trails) lost a frame."""
+        return capacity + actors * (n_step + 1 + ReplayBuffer._earlier_frames(frames, trail_steps))
+
+    @staticmethod
+    def _stored_shape(frame_shape: tuple[int, ...], trail_steps: int) -> tuple[int, ...]:
+        """The part of a frame kept in the ring: all of it, or without the trail channel that is redrawn."""
+        return (frame_shape[0] - 1,) + tuple(frame_shape[1:]) if trail_steps else tuple(frame_shape)
 
     @staticmethod
     def _packed_bytes(frame_shape: tuple[int, ...]) -> int:
@@ -254,10 +342,12 @@ class ReplayBuffer:
 
     @staticmethod
     def bytes_needed(capacity: int, frame_shape: tuple[int, ...] = (2, 128, 128), frames: int = 4,
-                     n_step: int = 1, actors: int = 1) -> int:
+                     n_step: int = 1, actors: int = 1, trail_steps: int = 0) -> int:
         """Bytes of the arrays a buffer of this capacity allocates (all of them, filled)."""
-        slots = ReplayBuffer._slots(capacity, frames, n_step, actors)
-        per_slot = ReplayBuffer._packed_bytes(frame_shape) + sum(np.dtype(dtype).itemsize for _, dtype in _SLOT_FIELDS)
+        slots = ReplayBuffer._slots(capacity, frames, n_step, actors, trail_steps)
+        per_slot = (ReplayBuffer._packed_bytes(ReplayBuffer._stored_shape(frame_shape, trail_steps))
+                    + sum(np.dtype(dtype).itemsize for _, dtype in _SLOT_FIELDS)
+                    + (2 * np.dtype(np.float64).itemsize if trail_steps else 0))   # the window's corner
         return slots * per_slot + SumTree.bytes_needed(slots)
 
     def __len__(self) -> int:
@@ -286,8 +376,16 @@ class ReplayBuffer:
             raise ValueError("frames are stored as bits: every value must be 0 or 255")
         return frame
 
+    def _check_corner(self, corner) -> tuple[float, float] | None:
+        if not self.trail_steps:
+            return None
+        if corner is None:
+            raise ValueError("this replay redraws the path trail: every frame's window corner (submap_origin) is "
+                             "needed")
+        return corner
+
     def _write_frame(self, frame: np.ndarray, prev: int, last_action: int, collision: bool, allowed: int,
-                     zeroed: list[int]) -> int:
+                     zeroed: list[int], corner) -> int:
         """Store a frame whose episode's previous frame is `prev` (-1: it starts an episode); its serial.
 
         Appends to `zeroed` the slots whose transitions must get priority 0: the new frame's own (its
@@ -296,15 +394,12 @@ class ReplayBuffer:
         serial = self._written
         slot = serial % self.slots
         if serial >= self.slots:
-            dependent = serial - self.slots
-            for _ in range(self.frames - 1):
-                dependent = int(fields["next"][dependent % self.slots])
-                if dependent < 0:
-                    break
-                zeroed.append(dependent % self.slots)
+            zeroed.extend(_later_slots(fields["next"], serial - self.slots, self._history, self.slots))
         self._written += 1
         prev = serial if prev < 0 else prev
-        self._packed[slot] = np.packbits(frame, axis=None)
+        self._packed[slot] = np.packbits(frame[:-1] if self.trail_steps else frame, axis=None)
+        if self.trail_steps:
+            self._corners[slot] = corner
         fields["prev"][slot] = prev
         fields["next"][slot] = -1
         fields["last_action"][slot] = last_action
@@ -314,15 +409,8 @@ class ReplayBuffer:
         fields["steps"][slot] = 0
         if prev != serial and self._stored(prev):
             fields["next"][prev % self.slots] = serial
-        oldest = serial
-        for _ in range(self.frames - 1):
-            earlier = int(fields["prev"][oldest % self.slots])
-            if earlier == oldest:
-                break
-            oldest = earlier
-            if not self._stored(oldest):   # a link into overwritten slots: this stack can never be rebuilt
-                break
-        fields["oldest"][slot] = oldest
+        fields["oldest"][slot] = _oldest_needed(fields["prev"], serial, self._history, self.slots,
+                                                self._written - self.slots)
         zeroed.append(slot)
         return serial
 
@@ -368,13 +456,15 @@ class ReplayBuffer:
             raise IndexError(f"actor {actor} is not one of 0..{self.actors - 1}")
 
     def start_episode(self, actor: int, frame: np.ndarray, last_action: int = -1, collision: bool = False,
-                      allowed: int = ALL_MOVES) -> None:
+                      allowed: int = ALL_MOVES, corner: tuple[float, float] | None = None) -> None:
         """The first frame of `actor`'s new episode (with the extras of the reset's observation; `allowed`: the
-        moves allowed in it as 4 bits, mav_explore_planning.shield.mask_bits).
+        moves allowed in it as 4 bits, mav_explore_planning.shield.mask_bits; `corner`: its window's corner,
+        needed with a trail).
 
         An episode of this actor still running is abandoned: it counts as truncated at its newest frame."""
         self._check_actor(actor)
         frame = self._check_frame(frame)
+        corner = self._check_corner(corner)
         finalised = []
         current = int(self._current[actor])
         if current >= 0 and self._stored(current):
@@ -382,16 +472,17 @@ class ReplayBuffer:
             if acted != current:
                 finalised = self._finalise(acted, current, ended=True, terminated=False)
         zeroed = []
-        self._current[actor] = self._write_frame(frame, -1, last_action, collision, allowed, zeroed)
+        self._current[actor] = self._write_frame(frame, -1, last_action, collision, allowed, zeroed, corner)
         self._commit(zeroed, finalised)
 
     def add(self, actor: int, action: int, reward: float, next_frame: np.ndarray, terminated: bool,
             truncated: bool, next_last_action: int, next_collision: bool, next_allowed: int = ALL_MOVES,
-            demonstration: bool = False) -> None:
-        """`actor` took `action` from its newest frame and got `reward` and `next_frame` (with its extras);
-        `demonstration`: the action was a teacher's."""
+            demonstration: bool = False, next_corner: tuple[float, float] | None = None) -> None:
+        """`actor` took `action` from its newest frame and got `reward` and `next_frame` (with its extras and,
+        with a trail, its window's corner); `demonstration`: the action was a teacher's."""
         self._check_actor(actor)
         next_frame = self._check_frame(next_frame)
+        next_corner = self._check_corner(next_corner)
         acted = int(self._current[actor])
         if acted < 0:
             raise RuntimeError(f"actor {actor} has no episode running: call start_episode first")
@@ -400,7 +491,8 @@ class ReplayBuffer:
             self._fields["reward"][acted % self.slots] = reward
             self._fields["demonstration"][acted % self.slots] = demonstration
         zeroed = []
-        successor = self._write_frame(next_frame, acted, next_last_action, next_collision, next_allowed, zeroed)
+        successor = self._write_frame(next_frame, acted, next_last_action, next_collision, next_allowed, zeroed,
+                                      next_corner)
         ended = terminated or truncated
         finalised = self._finalise(acted, successor, ended, terminated)
         self._current[actor] = -1 if ended else successor
@@ -416,12 +508,14 @@ class ReplayBuffer:
         """The stacked observations (oldest frame first), max-pooled by `pool` (with the full-resolution centre
         view beside them when `centre`: networks.network_input), and extras (last action, collision, allowed
         moves) of the states whose newest frames are `serials`, rebuilt by following the previous-frame links."""
-        prev = self._fields["prev"]
-        chain = np.empty((len(serials), self.frames), dtype=np.int64)
-        chain[:, -1] = serials
-        for position in range(self.frames - 2, -1, -1):
-            chain[:, position] = prev[chain[:, position + 1] % self.slots]
-        packed = self._packed[chain % self.slots]
+        chain = _chains(self._fields["prev"], np.asarray(serials, dtype=np.int64), self._history + 1, self.slots)
+        stack = chain[:, -self.frames:] % self.slots
+        packed = self._packed[stack]
+        if self.trail_steps:
+            trails = np.zeros(packed.shape[:-1] + (self._packed_bytes(self.frame_shape[1:]),), dtype=np.uint8)
+            draw_packed_trails(self._corners[chain % self.slots], self.trail_steps, self.resolution,
+                               self.frame_shape[-1], trails)
+            packed = np.concatenate((packed, trails), axis=-1)
         if pool == 1:
             frames = np.unpackbits(packed, axis=-1, count=self._frame_size)
             np.negative(frames, out=frames)   # 1 -> 255 in uint8: one pass, cheaper than multiplying
@@ -514,28 +608,38 @@ class ReplayBuffer:
     def _config(self) -> dict[str, float]:
         return {"capacity": self.capacity, "frames": self.frames, "n_step": self.n_step, "gamma": self.gamma,
                 "prioritized": self.prioritized, "alpha": self.alpha, "eps": self.eps, "actors": self.actors,
-                "frame_shape": self.frame_shape}
+                "frame_shape": self.frame_shape, "trail_steps": self.trail_steps, "resolution": self.resolution}
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """Everything needed to restore the buffer, as numpy arrays (for np.savez). The frame and slot arrays are
         the buffer's own, not copies (a full buffer is gigabytes): save them before the buffer changes."""
         state = {f"config_{name}": np.array(value) for name, value in self._config().items()}
         state.update({f"slot_{name}": array for name, array in self._fields.items()})
-        state.update(packed_frames=self._packed, priorities=self._tree.get(np.arange(self.slots)),
+        state.update(packed_frames=self._packed, corners=self._corners,
+                     priorities=self._tree.get(np.arange(self.slots)),
                      written=np.array(self._written), max_priority=np.array(self._max_priority),
                      current=self._current.copy())
         return state
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        """Restore what `state_dict` gave, into a buffer constructed with the same configuration."""
-        mismatched = [f"{name} {np.asarray(state[f'config_{name}']).tolist()} (this buffer: {value})"
-                      for name, value in self._config().items()
-                      if not np.array_equal(state[f"config_{name}"], np.array(value))]
+        """Restore what `state_dict` gave, into a buffer constructed with the same configuration.
+
+        A replay saved before trails were redrawn (its frames store the trail channel, no corners) is refused, not
+        migrated: its frames do not say the window corners the trails would be redrawn from."""
+        if "corners" not in state and self.trail_steps:
+            raise ValueError("the saved replay memory stores the path trail in its frames (saved before the replay "
+                             "redrew trails) and has no window corners to redraw them from: it cannot be loaded "
+                             "into this one; resume from a checkpoint without its replay (saved without "
+                             "--save-replay), which refills it")
+        saved = {name: state.get(f"config_{name}", _BEFORE_TRAILS.get(name)) for name in self._config()}
+        mismatched = [f"{name} {np.asarray(saved[name]).tolist()} (this buffer: {value})"
+                      for name, value in self._config().items() if not np.array_equal(saved[name], np.array(value))]
         if mismatched:
             raise ValueError("the saved replay memory was made with another configuration: " + ", ".join(mismatched))
         for name, array in self._fields.items():
             array[...] = state[f"slot_{name}"]
         self._packed[...] = state["packed_frames"]
+        self._corners[...] = state.get("corners", self._corners)
         self._tree.update(np.arange(self.slots), state["priorities"])
         self._written = int(state["written"])
         self._max_priority = float(state["max_priority"])

@@ -37,6 +37,7 @@ import torch
 import yaml
 from tqdm import tqdm
 
+from mav_explore_mapper.config import MapperConfig
 from mav_explore_planning.shield import mask_bits
 from mav_explore_rl import evaluation, reports
 from mav_explore_rl.checkpoints import BEST_MODEL_FILE, CHECKPOINT_FILE, MODEL_FILE, load_checkpoint, \
@@ -44,7 +45,7 @@ from mav_explore_rl.checkpoints import BEST_MODEL_FILE, CHECKPOINT_FILE, MODEL_F
 from mav_explore_rl.env import MavExploreEnv
 from mav_explore_rl.env_config import ENV_PRESETS, EnvConfig, env_rules, saved_env_changes
 from mav_explore_rl.learner import DQNLearner
-from mav_explore_rl.learner_config import LearnerConfig
+from mav_explore_rl.learner_config import LearnerConfig, saved_learner_config
 from mav_explore_rl.replay import ReplayBuffer
 from mav_explore_rl.teacher import FrontierTeacher
 from mav_explore_ros.settings import check_settings, setting
@@ -126,6 +127,14 @@ def newest_frames(observations: np.ndarray, channels: int) -> np.ndarray:
     return observations[:, -channels:]
 
 
+def replay_trail(rules: EnvConfig) -> dict:
+    """The replay's trail settings for frames of `rules`: it redraws their path trail from the window corners,
+    but for a hand-over, whose planner's poses are in the trail and not in the replay: it stores the trail then."""
+    if not rules.trail_steps or rules.handover_steps:
+        return {}
+    return {"trail_steps": rules.trail_steps, "resolution": MapperConfig().resolution}
+
+
 def _make_env(world: str, config: EnvConfig) -> MavExploreEnv:
     return MavExploreEnv(world=world, config=config, denoiser=None)
 
@@ -157,7 +166,7 @@ class Trainer:
         state = None
         if resume is not None:
             state = load_checkpoint(Path(resume))
-            learner_config = LearnerConfig(**state["learner"]["config"])
+            learner_config = saved_learner_config(state["learner"]["config"])
             run = dataclasses.replace(saved_run_config(state["run"]), steps=run.steps, progress=run.progress,
                                       device=run.device, vector=run.vector)
         self.run_config = run
@@ -171,7 +180,8 @@ class Trainer:
                                    frames=run.env_config.frames, n_step=learner_config.n_step,
                                    gamma=learner_config.gamma, prioritized=learner_config.prioritized,
                                    alpha=learner_config.alpha, beta0=learner_config.beta0,
-                                   actors=run.envs + 1)  # the last actor stream: the teacher's demonstrations
+                                   actors=run.envs + 1,  # the last actor stream: the teacher's demonstrations
+                                   **replay_trail(run.env_config))
         self.episodes, self.evaluations = 0, []
         self.best_policy = None  # the policy of best() (validation worlds), written as best_model.pt at checkpoints
         self.episode_returns, self.episode_coverage, self.losses = [], [], []
@@ -281,13 +291,14 @@ class Trainer:
             if done:
                 observation, info = env.reset(seed=int(rng.integers(2**31 - 1)))
                 teacher = FrontierTeacher()
-                self.replay.start_episode(actor, observation[-channels:], allowed=mask_bits(info["allowed"]))
+                self.replay.start_episode(actor, observation[-channels:], allowed=mask_bits(info["allowed"]),
+                                          corner=info["submap_origin"])
             action = teacher.act(env, info)
             observation, reward, terminated, truncated, info = env.step(action)
             done = terminated or truncated or steps + 1 == run.demo_steps
             self.replay.add(actor, action, float(reward), observation[-channels:], bool(terminated), done and not terminated,
                             int(info["last_action"]), bool(info["collision"]), mask_bits(info["allowed"]),
-                            demonstration=True)
+                            demonstration=True, next_corner=info["submap_origin"])
             steps += 1
             bar.update()
         env.close()
@@ -368,7 +379,8 @@ class Trainer:
             observations, infos = envs.reset(seed=run.seed + learner.steps)
             channels = run.env_config.frame_channels
             for i, frame in enumerate(newest_frames(observations, channels)):
-                self.replay.start_episode(i, frame, allowed=mask_bits(infos["allowed"][i]))
+                self.replay.start_episode(i, frame, allowed=mask_bits(infos["allowed"][i]),
+                                          corner=infos["submap_origin"][i])
             returns = np.zeros(run.envs)
             while learner.steps < run.steps:
                 actions = learner.act(observations, infos["last_action"], infos["collision"],
@@ -384,9 +396,12 @@ class Trainer:
                     # The next state's last move: the policy's, or the global planner's after a hand-over.
                     self.replay.add(i, int(actions[i]), float(rewards[i]), final[-channels:], bool(terminated[i]),
                                     bool(truncated[i]), int(step_info["last_action"][i]),
-                                    bool(step_info["collision"][i]), mask_bits(step_info["allowed"][i]))
+                                    bool(step_info["collision"][i]), mask_bits(step_info["allowed"][i]),
+                                    next_corner=step_info["submap_origin"][i])
                     if done:
-                        self.replay.start_episode(i, observations[i][-channels:], allowed=mask_bits(infos["allowed"][i]))
+                        self.replay.start_episode(i, observations[i][-channels:],
+                                                  allowed=mask_bits(infos["allowed"][i]),
+                                                  corner=infos["submap_origin"][i])
                         self._episode_done(float(returns[i]), float(infos["final_info"]["coverage"][i]))
                         returns[i] = 0.0
                 self._learn(before)
