@@ -137,10 +137,27 @@ def targets_table(folder: Path = RESULTS) -> str:
     return _table(("dqn + best-position, world by world", "now"), rows)
 
 
+def held_out_table(folder: Path = RESULTS) -> str:
+    """The frontier baseline on held-out generated worlds (planners_heldout_frontier_none.json), kind by kind."""
+    episodes = _load(folder, "planners_heldout_frontier_none.json")["episodes"]
+    rows = []
+    for kind in dict.fromkeys(e["kind"] for e in episodes):
+        of_kind = [e for e in episodes if e["kind"] == kind]
+        mean, low, high = interval([e["final_coverage"] for e in of_kind])
+        reached = sum(e["steps_to_90"] is not None for e in of_kind)
+        collisions = 100.0 * sum(e["collisions"] for e in of_kind) / sum(e["steps"] for e in of_kind)
+        rows.append((kind, str(len(of_kind)), f"{mean:.3f} [{low:.3f}, {high:.3f}]", f"{reached}/{len(of_kind)}",
+                     f"{collisions:.2f}", str(sum(bool(e["premature_end"]) for e in of_kind))))
+    return _table(("world kind", "episodes", "mean final coverage [95 %]", "episodes to 90 %",
+                   "collisions / 100 steps", "premature ends"), rows)
+
+
 def full_tables(folder: Path = RESULTS) -> str:
     return ("## Missions on the default suite\n\n" + suite_table(folder)
             + "\n## World by world (dqn + best-position against random + best-position and the baseline)\n\n"
             + targets_table(folder)
             + "\n## Final coverage per world (steps to 90 % in brackets; spawn 0 / spawn 1; bp = best-position)\n\n"
             + per_world_table(folder)
+            + "\n## The frontier baseline on held-out generated worlds (20 worlds of six kinds, 2 spawns, 3,000 steps)\n\n"
+            + held_out_table(folder)
             + "\n## Training score of the shipped model (training rules, unseen worlds)\n\n" + training_table(folder))
