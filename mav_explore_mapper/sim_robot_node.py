@@ -36,7 +36,8 @@ class SimRobotNode(Node):
         seed = declare(self, "seed", 0, "seed of the start place (a random navigable place)", 0, 2**31 - 1)
         self.speed = declare(self, "speed", 2.0, "flying speed in m/s", 0.01, 100.0)
         period = declare(self, "scan_period", 0.05, "seconds between scans", 0.001, 10.0)
-        self.max_range = declare(self, "max_range", 6.0, "laser range in metres", 0.5, 50.0)
+        # the mapper's sensor range: the mapper takes the scan it is built for
+        self.max_range = declare(self, "max_range", MapperConfig().max_range, "laser range in metres", 0.5, 50.0)
         config = MapperConfig()
         try:
             self.world = make_world(spec, config.resolution)
