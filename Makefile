@@ -17,9 +17,10 @@ MSG_SOURCES := $(wildcard mav_explore_msgs/msg/*.msg mav_explore_msgs/srv/*.srv 
 
 setup: $(VENV)/.package-stamp
 
-# strace is what the loopback-only test watches DDS with; cmake and a C++ compiler build mav_explore_msgs.
+# strace is what the loopback-only test watches DDS with; cmake and a C++ compiler build mav_explore_msgs; ip
+# (iproute2) makes the multi-host test's network namespaces.
 $(VPY):
-	@for tool in strace cmake g++; do command -v $$tool > /dev/null || MISSING="$$MISSING $$tool"; done; \
+	@for tool in strace cmake g++ ip:iproute2; do command -v $${tool%%:*} > /dev/null || MISSING="$$MISSING $${tool##*:}"; done; \
 	if [ -n "$$MISSING" ]; then apt-get update -qq && apt-get install -y -qq $$MISSING > /dev/null; fi
 	$(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip

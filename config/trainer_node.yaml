@@ -43,6 +43,7 @@ trainer_node:
     submap_size: 128           # cells per side of the actors' submaps
     seed: 0
     torch_threads: 1
+    device: cpu                # cuda on a GPU learner host
     no_reverse: true           # the actors mask the move back (env_node's rules): its models say so
     trail_steps: 100           # poses of the path trail in the actors' frames (env_node's rules; 0: none)
     no_revisit_steps: 30       # the actors mask the moves back to their last poses (env_node's rules; 0: none)

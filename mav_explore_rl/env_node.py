@@ -13,6 +13,9 @@ the mapper through its own rclpy context, exactly as a training script would.
   `trainer_progress`) and waits, saying for how long, while it is more than `max_batches_ahead` batches ahead of
   what the trainer has taken: the trainer's pace sets the actors' (-1: it never waits, and batches the trainer
   cannot take in time are lost).
+- exploration: `epsilon` is a fixed chance of a random move instead of the server's; with `actors` > 0 the
+  actor takes instead its rate on Ape-X's ladder (mav_explore_rl/exploration.py) from `actor_index`, so many
+  actors explore from 0.4 down to nearly greedy.
 """
 from __future__ import annotations
 
@@ -31,6 +34,7 @@ from std_msgs.msg import Header
 from mav_explore_mapper.client import MapperUnavailable
 from mav_explore_planning.shield import mask_bits
 from mav_explore_rl.env import MavExploreEnv
+from mav_explore_rl.exploration import ladder_epsilon
 from mav_explore_rl.interface import GET_ACTION_SERVICE, PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_QOS, \
     TRANSITIONS_TOPIC
 from mav_explore_rl.transitions import SendWindow, TransitionBatcher
@@ -58,7 +62,12 @@ class EnvNode(Node):
                                        "keep trying when the mapper does not answer (else exit with code 1)")
         self.actor_id = declare(self, "actor_id", 0, "this actor's id towards policy server and trainer", 0,
                                 2**32 - 1)
-        self.epsilon = declare(self, "epsilon", 0.0, "chance of a random move instead of the server's", 0.0, 1.0)
+        fixed_epsilon = declare(self, "epsilon", 0.0, "chance of a random move instead of the server's (used when "
+                                "actors is 0)", 0.0, 1.0)
+        actors = declare(self, "actors", 0, "actors in the ladder of exploration rates this actor is on (0: no "
+                         "ladder, epsilon applies; else the ladder's rate replaces epsilon)", 0, 10_000)
+        actor_index = declare(self, "actor_index", 0, "this actor's place on that ladder, 0 (explores most) to "
+                              "actors - 1", 0, 9_999)
         send_transitions = declare(self, "send_transitions", False,
                                    f"publish the episodes' transitions on '{TRANSITIONS_TOPIC}' for trainer_node")
         batch_size = declare(self, "transition_batch", 32, "transitions per batch (an episode's end sends at once)",
@@ -67,6 +76,13 @@ class EnvNode(Node):
                             "which this actor waits for it (-1: never waits)", -1, 10_000)
         if self.policy not in POLICIES:
             raise StartupError(f"parameter 'policy' must be one of {POLICIES}, got '{self.policy}'")
+        if actors and actor_index >= actors:
+            raise StartupError(f"parameter 'actor_index' must be below 'actors' ({actors}), got {actor_index}")
+        self.epsilon = ladder_epsilon(actor_index, actors) if actors else fixed_epsilon
+        if actors:
+            ignored = f" (epsilon {fixed_epsilon} is not used)" if fixed_epsilon else ""
+            self.get_logger().info(f"actor {actor_index} of {actors} on the exploration ladder: epsilon "
+                                   f"{self.epsilon:.5f}{ignored}")
         self.env = MavExploreEnv(transport="ros", world=world, namespace=mapper_namespace or self.get_namespace(),
                                  timeout=timeout, render_mode="rgb_array")
         self.env.transport.cancelled = stop_requested

@@ -19,7 +19,7 @@ class StreamTrainer:
 
     def __init__(self, config, frame_shape: tuple[int, int, int] = (2, 128, 128), frames: int = 4, actors: int = 8,
                  publish_every: int = 100, seed: int = 0, no_reverse: bool = False, trail_steps: int = 0,
-                 no_revisit_steps: int = 0):
+                 no_revisit_steps: int = 0, device: str = "cpu"):
         """`no_reverse`, `trail_steps`, `no_revisit_steps`: the actors' rules (EnvConfig's); the models say so, to
         be served so."""
         self.config, self.publish_every, self.no_reverse = config, publish_every, no_reverse
@@ -27,7 +27,8 @@ class StreamTrainer:
         if frame_shape[0] != frame_channels(trail_steps):
             raise ValueError(f"frames of {frame_shape[0]} channels, but a trail of {trail_steps} poses makes "
                              f"{frame_channels(trail_steps)}")
-        self.learner = DQNLearner(config, channels=frames * frame_shape[0], size=frame_shape[1], seed=seed)
+        self.learner = DQNLearner(config, channels=frames * frame_shape[0], size=frame_shape[1], device=device,
+                                  seed=seed)
         self.replay = ReplayBuffer(config.buffer_size, frame_shape=frame_shape, frames=frames, n_step=config.n_step,
                                    gamma=config.gamma, prioritized=config.prioritized, alpha=config.alpha,
                                    beta0=config.beta0, actors=actors)

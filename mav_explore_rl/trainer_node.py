@@ -56,6 +56,7 @@ class TrainerNode(Node):
         (size,) = declare_settings(self, MapperConfig, only=("submap_size",)).values()
         seed = declare(self, "seed", 0, "seed of the network and the replay sampling", 0, 2**31 - 1)
         threads = declare(self, "torch_threads", 1, "threads torch may use for updates", 1, 256)
+        device = declare(self, "device", "cpu", "torch device of the updates: cpu, or cuda on a GPU learner host")
         # env_node's rules, which its models say they were trained under and missions serve them with
         rules = declare_settings(self, EnvConfig, only=("no_reverse", "trail_steps", "no_revisit_steps"))
         trail_steps = rules["trail_steps"]
@@ -67,11 +68,14 @@ class TrainerNode(Node):
         import torch
 
         from mav_explore_rl.stream_trainer import StreamTrainer  # why: torch (the line above)
+        if device not in ("cpu", "cuda") or (device == "cuda" and not torch.cuda.is_available()):
+            raise StartupError(f"parameter 'device' must be cpu, or cuda where torch sees a GPU; got '{device}' "
+                               f"(cuda available: {torch.cuda.is_available()})")
         torch.set_num_threads(threads)
         try:
             self.trainer = StreamTrainer(config, (frame_channels(trail_steps), size, size), frames, actors,
                                          self.publish_every, seed, rules["no_reverse"], trail_steps,
-                                         rules["no_revisit_steps"])
+                                         rules["no_revisit_steps"], device)
         except ValueError as exc:
             raise StartupError(f"trainer settings refused: {exc}") from exc
         self.output = Path(output) if output else None

@@ -172,6 +172,8 @@ SHIPPED = {
     "mission.launch.xml": (["agent:=dqn"], []),  # the policy server runs for the dqn agent only
     "learn.launch.xml": (["actors:=1", "output:={tmp}/run"], ["actors:=4"]),
     "live.launch.xml": ([], []),
+    "learn_actors.launch.xml": (["first_actor:=1", "last_actor:=1", "actors:=1"], ["last_actor:=16", "actors:=16"]),
+    "learn_learner.launch.xml": (["output:={tmp}/run", "policy_server:=true"], ["policy_server:=true"]),
     "record.launch.xml": (["output:={tmp}/bag"], []),
 }
 
