@@ -14,8 +14,10 @@ from mav_explore_planning.frontiers import REACH_M, frontier_mask, near_mask
 from mav_explore_rl.env import MavExploreEnv
 from mav_explore_rl.shaping import frontier_distance
 
-# The digest of 400 seeded steps (resets included) under the default rules, recorded before the step was sped up.
-PINNED_DIGEST = "e43831f4b03e7ddb694f0e8d31d17c036c17e021e927a3da8aedcbeb92949dff"
+# The digest of 400 seeded steps (resets included) under the default rules, recorded before the step was sped up
+# and recorded again when the infos gained `submap_origin` (for the replay's trails): without that key the episode
+# still gives the first digest, e43831f4b03e7ddb694f0e8d31d17c036c17e021e927a3da8aedcbeb92949dff.
+PINNED_DIGEST = "909ba30c69e7ae11caf439ceea3baf0ed895be0d4b5085fd76e95039fa8714cf"
 
 
 def _episode_digest(steps: int = 400) -> str:
