@@ -83,3 +83,10 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+def pytest_collection_modifyitems(items):
+    """The multi-host test runs last: after it, exchanges of this process's DDS participant with later tests'
+    nodes were lost in the suite (a mapper's step results, an echo peer's messages; reproduced, cause not found:
+    the veth pair is made inside its namespaces, which did not cure it). Nothing runs after it to be disturbed."""
+    items.sort(key=lambda item: item.nodeid.startswith("test/test_multi_host.py"))

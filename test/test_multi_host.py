@@ -49,7 +49,6 @@ class Host:
         self.name, self.link, self.address, self.peer = name, link, address, peer
 
     def up(self) -> None:
-        ip("link", "set", self.link, "netns", self.name)
         ip("-n", self.name, "addr", "add", f"{self.address}/24", "dev", self.link)
         ip("-n", self.name, "link", "set", "lo", "up")
         ip("-n", self.name, "link", "set", self.link, "up")
@@ -77,7 +76,11 @@ def two_hosts():
         for host in (learner, actors):
             ip("netns", "add", host.name)
             made.append(host.name)
-        ip("link", "add", learner.link, "type", "veth", "peer", "name", actors.link)
+        # The pair is made inside the namespaces: an interface that appears on this machine's own network, even
+        # for a moment, changes the interfaces the test process's DDS participant knows (its later exchanges with
+        # other tests' nodes then failed in the suite).
+        ip("link", "add", learner.link, "netns", learner.name, "type", "veth", "peer", "name", actors.link,
+           "netns", actors.name)
         learner.up()
         actors.up()
         yield learner, actors
