@@ -15,6 +15,10 @@ from mav_explore_cli.processes import NodeProcess, ros2_run_path  # noqa: F401  
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+# Fast DDS over UDP loopback only: its shared-memory transport (2.14) can stop delivering to a live participant
+# after another process on the same segment is killed, which these tests do on purpose (eProsima/Fast-DDS #5469,
+# #5053); CI failed that way twice, discovery intact and no data.
+os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
 
 REPO = Path(__file__).resolve().parents[1]
 MAPS = REPO.parent / "shared" / "maps"
