@@ -21,8 +21,9 @@ UNTUNED_KINDS = ("office", "flat", "warehouse", "mine", "cave")
 GENERATED_KINDS = TUNED_KINDS + UNTUNED_KINDS
 # What a world spec of several kinds draws from, each new world: "mixed" the thesis-like pair the presets were
 # tuned on, "any" every tuned kind (the shipped model's evaluations were made on these, so the new kinds are
-# kinds of their own rather than members of a mixture).
-MIXTURES = {"mixed": ("primitives", "rooms"), "any": TUNED_KINDS}
+# kinds of their own rather than members of a mixture), "all" every generated kind, the buildings, mines and
+# caves users explore included (issue 29's training worlds; evaluations of it use seeds no training draws).
+MIXTURES = {"mixed": ("primitives", "rooms"), "any": TUNED_KINDS, "all": GENERATED_KINDS}
 
 
 def check_world(world: str, resolution: float) -> None:

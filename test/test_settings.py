@@ -111,3 +111,42 @@ def test_an_ablation_lists_only_what_it_changes_from_the_default(path):
     default = load_learner_config(preset_path("default"))
     same = sorted(name for name, value in section["ros__parameters"].items() if getattr(default, name) == value)
     assert not same, f"{path.name} repeats the default's {same}"
+
+
+# What a launch file gives a node on purpose where the node's own default would not do. Any other value a launch
+# file writes out must be the node's default (as its config/ file says, checked above), so that a default changed
+# in the node's declaration cannot be left behind, silently different, in a launch file.
+LAUNCH_CHOICES = {
+    ("trainer_node", "output"): "a run folder, where the node's default writes none",
+    ("trainer_node", "actors"): "the actors the learner graph starts",
+    ("policy_server_node", "checkpoint"): "the learner graph starts from untrained weights",
+    ("mapper_node", "world"): "the file's world",
+    ("mapper_node", "mode"): "live mode",
+    ("mapper_node", "fov_deg"): "live mode: a 360 degree laser",
+    ("env_node", "seed"): "one world seed per actor",
+    ("env_node", "actor_id"): "the actor's id",
+    ("env_node", "actor_index"): "the actor's rung on the epsilon ladder",
+    ("env_node", "actors"): "the ladder's length",
+    ("env_node", "policy"): "actors decide through their policy server",
+    ("env_node", "wait_for_mapper"): "the mapper starts beside it",
+    ("env_node", "send_transitions"): "actors feed the trainer",
+    ("env_node", "epsilon"): "an actor's fixed epsilon",
+    ("explore_node", "mode"): "live mode",
+    ("explore_node", "agent"): "live mode flies the frontier agent",
+    ("explore_node", "global_planner"): "live mode's planner",
+    ("explore_node", "timeout"): "the first answer waits for the policy server's model to load",
+}
+
+
+@pytest.mark.parametrize("path", sorted(LAUNCH.glob("*.launch.xml")), ids=lambda p: p.name)
+def test_a_launch_file_writes_out_only_node_defaults_or_its_listed_choices(path):
+    differ = []
+    for node in read_launch_file(path, {}):
+        if not (CONFIG / f"{node.executable}.yaml").exists():
+            continue
+        defaults = parameter_file(node.executable)
+        for name, value in (p for p in node.parameters if isinstance(p, tuple)):
+            given = yaml.safe_load(value) if isinstance(value, str) and value else value  # as ROS types a launch value
+            if name in defaults and (node.executable, name) not in LAUNCH_CHOICES and given != defaults[name]:
+                differ.append(f"{node.executable} {name}: {value!r}, its default {defaults[name]!r}")
+    assert not differ, f"{path.name} gives values that are neither defaults nor LAUNCH_CHOICES: {differ}"
