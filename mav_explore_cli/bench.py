@@ -4,6 +4,7 @@ Each benchmark is a function returning its keys; `--only` picks some by name. No
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -17,6 +18,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
 from mav_explore_bag.reader import BagReader
@@ -30,7 +32,7 @@ from mav_explore_rl.checkpoints import DEFAULT_MODEL, load_policy
 from mav_explore_rl.denoiser import DEFAULT_CHECKPOINT
 from mav_explore_rl.env import MavExploreEnv
 from mav_explore_rl.env_config import EnvConfig
-from mav_explore_rl.learner import DQNLearner
+from mav_explore_rl.learner import UPDATE_PHASES, DQNLearner
 from mav_explore_rl.replay import ReplayBuffer
 from mav_explore_rl.training import RunConfig, Trainer, load_learner_config, preset_path, replay_trail
 
@@ -177,9 +179,55 @@ def recorder(steps: int) -> dict:
             "recorder_lockstep_steps_per_s": round(steps / elapsed, 1)}
 
 
+# Torch's threads for the learner and training benchmarks: mav-explore train's default (--threads), so that the
+# figures are the ones a run gets; two threads made an update tens of times slower with anything else running.
+LEARNER_THREADS = 1
+
+
+@contextlib.contextmanager
+def torch_threads(count: int):
+    """torch's intra-op threads set to `count` inside, restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _update_phases_ms(dqn: DQNLearner, batch, count: int) -> dict:
+    """The median ms of each phase of an update (learner.UPDATE_PHASES) over `count` updates."""
+    times = {phase: np.empty(count) for phase in UPDATE_PHASES}
+    for i in range(count):
+        phases: dict = {}
+        dqn.update(batch, phases)
+        for phase in UPDATE_PHASES:
+            times[phase][i] = phases[phase]
+    return {f"learner_{phase}_ms": round(float(np.median(ms)), 2) for phase, ms in times.items()}
+
+
+def matmul_gflop_per_s(size: int = 512, count: int = 20) -> float:
+    """What this CPU computes on torch's current threads: a float32 size x size matrix product, median of
+    `count`."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    seconds = np.empty(count)
+    for i in range(count):
+        start = time.perf_counter()
+        torch.mm(a, b)
+        seconds[i] = time.perf_counter() - start
+    return 2 * size**3 / float(np.median(seconds)) / 1e9
+
+
 def learner(steps: int) -> dict:
-    """The DQN of the default preset on the default rules' frames (their path trail included): a batch-1 greedy
-    decision on a whole stack, a batch-32 update, PER sampling as training samples, bytes per stored transition."""
+    """The DQN of the default preset on the default rules' frames (their path trail included), on one torch thread
+    (mav-explore train's): a batch-1 greedy decision on a whole stack, a batch-32 update (and on two threads) with
+    its phases, one update as training pays it (sampling and priorities with it), its arithmetic against a matrix
+    product's, PER sampling as training samples, bytes per stored transition."""
+    with torch_threads(LEARNER_THREADS):
+        return _learner(steps)
+
+
+def _learner(steps: int) -> dict:
     rng = np.random.default_rng(0)
     rules, config = EnvConfig(), load_learner_config(preset_path("default"))
     frame_shape = (rules.frame_channels, 128, 128)
@@ -209,11 +257,37 @@ def learner(steps: int) -> dict:
         start = time.perf_counter_ns()
         dqn.update(batch)
         update_ms[i] = (time.perf_counter_ns() - start) / 1e6
+    step_ms, priority_ms = np.empty(len(update_ms)), np.empty(len(update_ms))
+    for i in range(len(step_ms)):  # as DQNLearner.learn: sample, update, priorities
+        start = time.perf_counter_ns()
+        sampled = replay.sample(32, rng, beta=0.5, pool=config.pool, centre=config.centre)
+        result = dqn.update(sampled)
+        updated = time.perf_counter_ns()
+        replay.update_priorities(sampled.indices, result["td_errors"])
+        end = time.perf_counter_ns()
+        step_ms[i], priority_ms[i] = (end - start) / 1e6, (end - updated) / 1e6
+    with torch_threads(2):  # what a second thread gives, on this machine as it is loaded now
+        two_threads_ms = np.empty(max(5, len(update_ms) // 3))
+        for i in range(len(two_threads_ms)):
+            start = time.perf_counter_ns()
+            dqn.update(batch)
+            two_threads_ms[i] = (time.perf_counter_ns() - start) / 1e6
+    with FlopCounterMode(display=False) as flops:
+        dqn.update(batch)
+    update_gflop = flops.get_total_flops() / 1e9
     stored = ReplayBuffer.bytes_needed(1_000_000, frame_shape, rules.frames, config.n_step,
                                        trail_steps=replay.trail_steps)
     return {"policy_ms_p50": round(float(np.percentile(decide_ms, 50)), 3),
             "policy_ms_p99": round(float(np.percentile(decide_ms, 99)), 3),
             "update_ms_batch32": round(float(np.median(update_ms)), 2),
+            **_update_phases_ms(dqn, batch, len(update_ms)),
+            "learner_priority_ms": round(float(np.median(priority_ms)), 3),
+            "learner_step_ms": round(float(np.median(step_ms)), 2),
+            "learner_update_gflop": round(update_gflop, 3),
+            "learner_update_gflop_per_s": round(update_gflop / (float(np.median(update_ms)) / 1000.0), 1),
+            "matmul_gflop_per_s": round(matmul_gflop_per_s(), 1),
+            "learner_threads": LEARNER_THREADS,
+            "update_ms_batch32_2_threads": round(float(np.median(two_threads_ms)), 2),
             "replay_sample_ms": round(float(np.median(sample_ms)), 3),
             "replay_bytes_per_transition": round(stored / 1e6, 1)}
 
@@ -250,19 +324,18 @@ def decisions_beside_torch(steps: int) -> dict:
         results = {}
         # torch's default threads make a decision tens of times slower here: fewer of those tell the same
         for threads, count in ((1, steps), (default_threads, max(10, steps // 5))):
-            torch.set_num_threads(threads)
             ms = np.empty(count)
-            for i in tqdm(range(count + 20), desc=f"decisions beside torch, {threads} thread(s)", leave=False):
-                start = time.perf_counter_ns()
-                policy.learner.act(frames[i % 16], [0], [False], greedy=True)
-                if i >= 20:  # the first ones warm torch's caches
-                    ms[i - 20] = (time.perf_counter_ns() - start) / 1e6
+            with torch_threads(threads):
+                for i in tqdm(range(count + 20), desc=f"decisions beside torch, {threads} thread(s)", leave=False):
+                    start = time.perf_counter_ns()
+                    policy.learner.act(frames[i % 16], [0], [False], greedy=True)
+                    if i >= 20:  # the first ones warm torch's caches
+                        ms[i - 20] = (time.perf_counter_ns() - start) / 1e6
             results[threads] = ms
     finally:
         for neighbour in neighbours:
             neighbour.terminate()
             neighbour.wait(timeout=10)
-        torch.set_num_threads(default_threads)
     return {"decision_ms_p50_beside_two_torch_processes": round(float(np.percentile(results[1], 50)), 3),
             "decision_ms_p99_beside_two_torch_processes": round(float(np.percentile(results[1], 99)), 3),
             f"decision_ms_p50_beside_two_torch_processes_{default_threads}_threads":
@@ -271,20 +344,29 @@ def decisions_beside_torch(steps: int) -> dict:
 
 def training(steps: int) -> dict:
     """`mav-explore train --preset thesis` (train frequency 10, batch 32), learning included, 2 environments, with
-    the chosen input (the two views) and the default rules (the shield)."""
+    the chosen input (the two views) and the default rules (the shield); on mav-explore train's one torch thread,
+    the environments in process (the default) and in worker processes (`--vector async`)."""
+    with torch_threads(LEARNER_THREADS):
+        in_process, workers = _training(steps, "sync"), _training(steps, "async")
+    return {"train_env_steps_per_s": in_process[0], "train_updates_per_s": in_process[1],
+            "train_env_steps_per_s_async": workers[0]}
+
+
+def _training(steps: int, vector: str) -> tuple[float, float]:
+    """Environment steps/s and updates/s of `steps` steps learning throughout, after a warm-up that fills the
+    replay to learning_starts."""
     config = load_learner_config(preset_path("thesis"), buffer_size=max(10_000, steps), learning_starts=1_000,
                                  total_steps=steps + 1_000, centre=True)
     folder = Path(tempfile.mkdtemp(prefix="mav_explore_bench_train_"))
     warm = Trainer(config, RunConfig(steps=1_000, envs=2, eval_every=0, eval_worlds=0, checkpoint_every=0,
-                                     progress=False), folder)
+                                     progress=False, vector=vector), folder)
     warm.run()  # the replay holds learning_starts steps: what follows is learning throughout
     timed = Trainer(config, RunConfig(steps=1_000 + steps, envs=2, eval_every=0, eval_worlds=0, checkpoint_every=0,
-                                      progress=False), folder, resume=folder)
+                                      progress=False, vector=vector), folder, resume=folder)
     timed.replay = warm.replay
     updates = timed.learner.updates
     summary = timed.run()
-    return {"train_env_steps_per_s": summary["env_steps_per_s"],
-            "train_updates_per_s": round((timed.learner.updates - updates) / summary["wall_s"], 1)}
+    return summary["env_steps_per_s"], round((timed.learner.updates - updates) / summary["wall_s"], 1)
 
 
 BENCHMARKS = {"mapper_core": (mapper_core, 5000), "mapper_scaling": (mapper_scaling, 3000),

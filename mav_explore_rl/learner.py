@@ -17,8 +17,10 @@ max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E), weighted by `demo_weight`, to
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
+import time
 import warnings
 
 import numpy as np
@@ -28,6 +30,24 @@ import torch.nn.functional as F
 from mav_explore_rl.action_masks import allowed_actions
 from mav_explore_rl.learner_config import LearnerConfig, saved_learner_config
 from mav_explore_rl.networks import QNetwork
+
+# An update's phases, as `update` times them when asked: the bootstrap target's forward passes (no gradient), the
+# online forward pass and the loss, the backward pass, the gradient clipping and Adam's step.
+UPDATE_PHASES = ("target", "forward", "backward", "optimizer")
+
+
+@contextlib.contextmanager
+def _phase(phases: dict | None, name: str):
+    """Adds the block's wall time in ms to phases[name] (nothing when `phases` is None)."""
+    if phases is None:
+        yield
+        return
+    start = time.perf_counter()
+    try:
+        yield
+    finally:
+        phases[name] = phases.get(name, 0.0) + (time.perf_counter() - start) * 1000.0
+
 
 def linear_schedule(start: float, end: float, duration: float, step: int) -> float:
     return end if duration <= 0 else start + (end - start) * min(step / duration, 1.0)
@@ -129,8 +149,9 @@ class DQNLearner:
         return actions
 
     # --------------------------------------------------------------------------------------------- learning
-    def update(self, batch) -> dict:
-        """One gradient step on a replay batch; returns the loss and the |TD errors| for the priorities."""
+    def update(self, batch, phases: dict | None = None) -> dict:
+        """One gradient step on a replay batch; returns the loss and the |TD errors| for the priorities. With
+        `phases`, adds each phase's ms to it (UPDATE_PHASES; bench `learner`: learner_<phase>_ms)."""
         c = self.config
         images, last_actions, collisions = self._tensors(batch.observations, batch.last_actions, batch.collisions)
         next_allowed = torch.as_tensor(allowed_actions(batch.next_last_actions, batch.next_collisions,
@@ -144,32 +165,35 @@ class DQNLearner:
         weights = torch.as_tensor(batch.weights, dtype=torch.float32, device=self.device)
         self.online.reset_noise()
         self.target.reset_noise()
-        with torch.no_grad():
+        with torch.no_grad(), _phase(phases, "target"):
             selector = self.online if c.double else self.target
             next_q = self._expected(selector, next_images, next_last, next_collisions)
             next_actions = next_q.masked_fill(~next_allowed, -torch.inf).argmax(dim=1)
             target_out = self.target(next_images, next_last, next_collisions)
-        out = self.online(images, last_actions, collisions)
-        rows = torch.arange(len(actions), device=self.device)
-        if c.atoms == 1:
-            target = returns + discounts * target_out[rows, next_actions]
-            chosen = out[rows, actions]
-            errors = chosen - target
-            losses = F.smooth_l1_loss(chosen, target, reduction="none")
-            if batch.demonstrations.any():
-                losses = losses + c.demo_weight * self._margin_losses(out, actions, batch)
-        else:
-            target_dist = self._projected(target_out[rows, next_actions].softmax(dim=1), returns, discounts)
-            log_p = out[rows, actions].log_softmax(dim=1)
-            losses = -(target_dist * log_p).sum(dim=1)
-            errors = losses.detach()
-        loss = (weights * losses).mean()
+        with _phase(phases, "forward"):
+            out = self.online(images, last_actions, collisions)
+            rows = torch.arange(len(actions), device=self.device)
+            if c.atoms == 1:
+                target = returns + discounts * target_out[rows, next_actions]
+                chosen = out[rows, actions]
+                errors = chosen - target
+                losses = F.smooth_l1_loss(chosen, target, reduction="none")
+                if batch.demonstrations.any():
+                    losses = losses + c.demo_weight * self._margin_losses(out, actions, batch)
+            else:
+                target_dist = self._projected(target_out[rows, next_actions].softmax(dim=1), returns, discounts)
+                log_p = out[rows, actions].log_softmax(dim=1)
+                losses = -(target_dist * log_p).sum(dim=1)
+                errors = losses.detach()
+            loss = (weights * losses).mean()
         self.optimizer.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.online.parameters(), c.max_grad_norm)
-        for group in self.optimizer.param_groups:
-            group["lr"] = self.learning_rate()
-        self.optimizer.step()
+        with _phase(phases, "backward"):
+            loss.backward()
+        with _phase(phases, "optimizer"):
+            torch.nn.utils.clip_grad_norm_(self.online.parameters(), c.max_grad_norm)
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.learning_rate()
+            self.optimizer.step()
         self.updates += 1
         return {"loss": float(loss.item()), "td_errors": errors.detach().abs().cpu().numpy()}
 

@@ -82,9 +82,10 @@ class RunConfig:
     """How a run trains: each setting is declared here once; `mav-explore train` makes its options from these."""
     steps: int = setting(500_000, "environment steps in all (over every env)", low=1)
     envs: int = setting(2, "environments stepped together (one batched decision)", low=1)
-    world: str = setting("primitives", "training worlds: a kind (primitives, rooms, maze, forest) or a mixture "
-                         "(mixed: primitives or rooms; any: every kind) draws a new one every episode (every 10,000 "
-                         "steps under --rules thesis); or one world spec (rooms:seed=3, map:PATH.yaml)")
+    world: str = setting("primitives", "training worlds: a kind (primitives, rooms, maze, forest, office, flat, "
+                         "warehouse, mine, cave) or a mixture (mixed: primitives or rooms; any: the first four; all: "
+                         "every kind) draws a new one every episode (every 10,000 steps under --rules thesis); or "
+                         "one world spec (rooms:seed=3, map:PATH.yaml)")
     rules: str = setting("default", "the environment's reward and endings (env_config.ENV_PRESETS)",
                          choices=tuple(ENV_PRESETS))
     eval_every: int = setting(25_000, "environment steps between greedy evaluations (0: none)", low=0)
@@ -97,7 +98,8 @@ class RunConfig:
     device: str = setting("cpu", "where the networks learn (auto: a GPU when there is one)",
                           choices=("cpu", "cuda", "auto"))
     # In-process environments by default: with 2 cores the learner's torch threads and the workers fight for them
-    # (thesis preset, 2 environments: ~290 steps/s async against ~400 in process).
+    # (thesis preset, 2 environments: ~290 steps/s async against ~400 in process; on a loaded machine neither wins
+    # every run: docs/experiments/learner-throughput.md; bench `train_env_steps_per_s_async`).
     vector: str = setting("sync", "step the environments in this process (fastest on 2 cores) or one process each",
                           choices=("sync", "async"))
     save_replay: bool = setting(False, "also checkpoint the replay buffer (large)")

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from mav_explore_rl.action_masks import refused_actions
-from mav_explore_rl.learner import DQNLearner
+from mav_explore_rl.learner import UPDATE_PHASES, DQNLearner
 from mav_explore_rl.learner_config import LearnerConfig
 from mav_explore_rl.replay import ReplayBuffer
 
@@ -310,3 +310,26 @@ def test_a_ctrl_c_to_an_async_run_writes_its_checkpoint_and_leaves_no_worker(tmp
     assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["learner"]["steps"] > 0
     with pytest.raises(ProcessLookupError):  # the workers were closed with the run
         os.killpg(run.pid, 0)
+
+
+def test_an_update_timed_by_phase_learns_the_same():
+    """bench `learner` times an update's phases (learner_<phase>_ms): timed, an update must compute what it does
+    untimed, on the same seeded batch, and time every phase."""
+    results = []
+    for phases in (None, {}):
+        learner = DQNLearner(CONFIG.replace(noisy=True), channels=2 * FRAMES, size=SIZE, seed=3)
+        replay = ReplayBuffer(100, frame_shape=(2, SIZE, SIZE), frames=FRAMES, n_step=CONFIG.n_step)
+        env = Chain()
+        replay.start_episode(0, env.reset())
+        for action in [1, 2, 0, 1, 1, 3, 1, 1, 1]:  # to the right end, two collisions on the way
+            frame, reward, terminated, truncated, collided = env.step(action)
+            replay.add(0, action, reward, frame, terminated, truncated, action, collided)
+        batch = replay.sample(8, np.random.default_rng(0))
+        torch.manual_seed(7)  # the noise both updates draw
+        result = learner.update(batch, phases)
+        q = learner.q_values(batch.observations, batch.last_actions, batch.collisions, greedy=True)
+        results.append((result["loss"], result["td_errors"], q))
+        if phases is not None:
+            assert sorted(phases) == sorted(UPDATE_PHASES) and all(ms > 0 for ms in phases.values())
+    (loss, errors, q), (timed_loss, timed_errors, timed_q) = results
+    assert timed_loss == loss and np.array_equal(timed_errors, errors) and np.array_equal(timed_q, q)
