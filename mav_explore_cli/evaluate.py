@@ -2,11 +2,23 @@
 worlds and real maps, in-process on the simulated mapper, written as JSON:
 
   {"agent": "frontier", "global_planner": "none", "model": null, "max_steps": 3000,
+   "mission": {every MissionConfig setting the missions flew with: max_steps, stuck_steps, ...},
    "episodes": [{"world", "seed", "coverage" (after every step, the start included, in [0, 1], never decreasing),
                  "final_coverage", "steps_to_90" (null if never), "distance_m", "collisions", "planner_calls",
-                 "decision_ms_p50", "steps", "end_reason", "largest_unobserved_m2", "premature_end"}],
+                 "decision_ms_p50", "steps", "end_reason", "largest_unobserved_m2", "premature_end",
+                 "planned_segments", "idle_runs", "step_sources", "step_sources_to_90"}],
    "summary": {"mean_final_coverage", "median_steps_to_90", "reached_90", "collisions_per_100_steps",
-               "premature_ends", "decision_ms_p50"}}
+               "premature_ends", "decision_ms_p50", "step_sources", "step_sources_to_90"},
+   "by_kind": {"office": {the summary of the office worlds' episodes}, "map": {...}, ...}}
+
+`step_sources`: where the steps went, per chooser (`local`: the local agent; `planner`: a global plan): its
+`steps`, `idle` steps (no new voxels) and `revisits` (ending on a 0.5 m cell the path had been on), the
+`discoveries`, the steps between one and the next (`gap_median`, `gap_max`) and the `longest_idle_run` (its
+`first_step`, `steps`, and the steps of each chooser in it); `step_sources_to_90` the same up to the step that
+reached 90 % (null if never). `handover_wait`: the local idle steps in a row right before each global plan
+(what the handover rule waited); `plans`, the runs of planner steps, and `barren_plans`, those after which
+the local agent found nothing before the next plan. The command prints them as two tables (the whole missions;
+the steps up to 90 %), episode by episode and kind by kind.
 
 `premature_end`: the mission ended as complete (no_reachable_frontier) while the ground truth still had a patch
 of at least 4 m^2 (`largest_unobserved_m2`) of unobserved space that is observable from where the robot can go:
@@ -21,6 +33,7 @@ cannot be loaded fails at once, naming it.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -35,6 +48,7 @@ from mav_explore_missions import evaluation
 from mav_explore_missions.mission import MissionConfig
 from mav_explore_rl import reports
 from mav_explore_rl.checkpoints import DEFAULT_MODEL, PolicyError, load_policy
+from mav_explore_ros.settings import add_options, settings_of
 
 
 def add_parser(commands) -> None:
@@ -50,7 +64,7 @@ def add_parser(commands) -> None:
     where.add_argument("--suite", choices=("default",))
     parser.add_argument("--maps", type=Path, help="the folder of the suite's maps (default: ../shared/maps)")
     parser.add_argument("--episodes", type=int, default=1, help="episodes per world (spawn seeds seed, seed+1, ...)")
-    parser.add_argument("--max-steps", type=int, default=MissionConfig.max_steps, help="step budget of a mission")
+    add_options(parser, MissionConfig)  # --max-steps, --stuck-steps (the handover to the global planner), ...
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, required=True, help="where the results go")
     parser.add_argument("--plots", type=Path, metavar="DIR", help="coverage curves and trajectories (PNG)")
@@ -107,8 +121,13 @@ def model_file(path: Path) -> Path:
 
 
 def run(args) -> int:
-    if args.episodes < 1 or args.max_steps < 1:
-        print("mav-explore evaluate: --episodes and --max-steps must be >= 1")
+    if args.episodes < 1:
+        print("mav-explore evaluate: --episodes must be >= 1")
+        return 2
+    try:
+        mission = MissionConfig(**{name: getattr(args, name) for name in settings_of(MissionConfig)})
+    except ValueError as exc:
+        print(f"mav-explore evaluate: {exc}")
         return 2
     model = policy = None
     if args.agent == "dqn":
@@ -126,7 +145,6 @@ def run(args) -> int:
     except (WorldSpecError, ValueError, OSError) as exc:
         print(f"mav-explore evaluate: {exc}")
         return 2
-    mission = MissionConfig(max_steps=args.max_steps)
     episodes, paths = [], []
     runs = [(spec, args.seed + k) for spec in specs for k in range(args.episodes)]
     bar = tqdm(runs, unit="episode", desc=f"evaluate {label(args.agent, args.global_planner)}", dynamic_ncols=True)
@@ -135,16 +153,59 @@ def run(args) -> int:
         entry, path, known = evaluation.run_episode(worlds[spec], args.agent, args.global_planner, seed, mission,
                                                     policy, config)
         episodes.append(entry)
-        paths.append((path, known))
+        # the World by the spec as given: its own spec can be shorter ('rooms:seed=0,width=12' is 'rooms:seed=0')
+        paths.append((worlds[spec], path, known))
     result = {"agent": args.agent, "global_planner": args.global_planner, "model": str(model) if model else None,
-              "max_steps": args.max_steps, "episodes": episodes, "summary": evaluation.summary(episodes)}
+              "max_steps": args.max_steps, "mission": dataclasses.asdict(mission), "episodes": episodes,
+              "summary": evaluation.summary(episodes),
+              "by_kind": evaluation.summary_by_kind(episodes)}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result) + "\n")
     if args.plots:
-        draw(args.plots, result, worlds, paths)
-    print(json.dumps({"agent": label(args.agent, args.global_planner), **result["summary"], "json": str(args.json)},
-                     indent=2))
+        draw(args.plots, result, paths)
+    print(f"where the steps went, whole missions:\n{steps_table(result, 'step_sources')}")
+    print(f"where the steps went, up to 90 % coverage:\n{steps_table(result, 'step_sources_to_90')}")
+    printed = {key: value for key, value in result["summary"].items() if not key.startswith("step_sources")}
+    print(json.dumps({"agent": label(args.agent, args.global_planner), **printed, "json": str(args.json)}, indent=2))
     return 0
+
+
+STEPS_COLUMNS = ("coverage", "to 90", "steps", "local", "planner", "idle l/p", "wait", "plans/barren",
+                 "revisits l/p", "gap med/max", "longest idle l/p")
+
+
+def steps_table(result: dict, key: str) -> str:
+    """Where the steps went (`key`: step_sources or step_sources_to_90 of the JSON), one row per episode and one
+    per world kind that has them."""
+    def row(name: str, coverage: float, to_90, s: dict) -> list[str]:
+        run = s["longest_idle_run"]
+        return [name, f"{coverage:.3f}", _number(to_90), str(s["local_steps"] + s["planner_steps"]),
+                str(s["local_steps"]), str(s["planner_steps"]), f"{s['local_idle']}/{s['planner_idle']}",
+                str(s["handover_wait"]), f"{s['plans']}/{s['barren_plans']}",
+                f"{s['local_revisits']}/{s['planner_revisits']}",
+                f"{_number(s['gap_median'])}/{_number(s['gap_max'])}",
+                f"{run['steps']} ({run['local']}/{run['planner']})"]
+    rows = [row(f"{world_name(e['world'])} #{e['seed']}", e["final_coverage"], e["steps_to_90"],
+                evaluation.steps_summary([e[key]])) for e in result["episodes"] if e[key] is not None]
+    rows += [row(f"{kind} (all)", summary["mean_final_coverage"], summary["median_steps_to_90"], summary[key])
+             for kind, summary in result["by_kind"].items()
+             if summary[key]["local_steps"] + summary[key]["planner_steps"]]
+    header = ["episode", *STEPS_COLUMNS]
+    widths = [max(len(r[k]) for r in rows + [header]) for k in range(len(header))]
+    return "\n".join("  ".join(cell.ljust(width) for cell, width in zip(r, widths)).rstrip()
+                     for r in [header] + rows)
+
+
+def _flags(runs: list, steps: int) -> np.ndarray:
+    """A flag per step, set on the steps of the runs ([first, last, ...], steps from 1)."""
+    flags = np.zeros(steps, dtype=bool)
+    for first, last, *_ in runs:
+        flags[first - 1:last] = True
+    return flags
+
+
+def _number(value) -> str:
+    return "-" if value is None else f"{value:g}"
 
 
 def world_name(spec: str) -> str:
@@ -159,9 +220,9 @@ def _file(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")
 
 
-def draw(folder: Path, result: dict, worlds: dict, paths: list) -> None:
-    """Coverage curves of every agent evaluated into `folder` so far (curves.json keeps them), and one
-    trajectory per episode of this run over its final known map."""
+def draw(folder: Path, result: dict, paths: list) -> None:
+    """Coverage curves of every agent evaluated into `folder` so far (curves.json keeps them), where this run's
+    steps went (a timeline per episode), and one trajectory per episode of this run over its final known map."""
     folder.mkdir(parents=True, exist_ok=True)
     store = folder / "curves.json"
     curves = json.loads(store.read_text()) if store.exists() else {}
@@ -172,9 +233,14 @@ def draw(folder: Path, result: dict, worlds: dict, paths: list) -> None:
     for world, lines in curves.items():
         reports.coverage_plot({k: np.array(v) for k, v in sorted(lines.items())},
                               folder / f"coverage_{_file(world)}.png", title=f"Coverage on {world}")
-    for entry, (path, known) in zip(result["episodes"], paths):
+    episodes = {f"{world_name(e['world'])} #{e['seed']}": e for e in result["episodes"]}
+    reports.steps_plot({n: (_flags(e["planned_segments"], e["steps"]), _flags(e["idle_runs"], e["steps"]))
+                        for n, e in episodes.items()},
+                       folder / f"steps_{_file(name)}.png", title=f"Where the steps of {name} went",
+                       marks={n: e["steps_to_90"] for n, e in episodes.items()})
+    for entry, (world, path, known) in zip(result["episodes"], paths):
         file = _file(f"{world_name(entry['world'])}_{name}_{entry['seed']}")
-        reports.trajectory_plot(worlds[entry["world"]], known.grid, known.origin, known.resolution, np.array(path),
+        reports.trajectory_plot(world, known.grid, known.origin, known.resolution, np.array(path),
                                 folder / f"trajectory_{file}.png", segments=entry["planned_segments"],
                                 title=f"{name} on {world_name(entry['world'])}: coverage {entry['final_coverage']:.2f} "
                                       f"after {entry['steps']} steps ({entry['end_reason']})")

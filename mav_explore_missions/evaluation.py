@@ -59,6 +59,101 @@ def steps_to(coverage: list[float], level: float) -> int | None:
     return int(reached[0]) if reached.size else None
 
 
+LOCAL, PLANNER = "local", "planner"  # who chose a move: the local agent, or a global plan (any kind, home too)
+
+
+def runs_of(flags: list[bool]) -> list[tuple[int, int]]:
+    """(first step, last step) of every run of steps in a row whose flag is set (steps from 1)."""
+    runs: list[tuple[int, int]] = []
+    for step, flag in enumerate(flags, start=1):
+        if flag and runs and runs[-1][1] == step - 1:
+            runs[-1] = (runs[-1][0], step)
+        elif flag:
+            runs.append((step, step))
+    return runs
+
+
+def _longest_idle_run(idle: list[bool], chooser: list[str]) -> dict:
+    """The longest run of steps in a row without discoveries (the first of the longest): its first step (from
+    1, 0 when there is none), length, and how many of its steps each source chose."""
+    first, last = max(runs_of(idle), key=lambda run: run[1] - run[0], default=(0, -1))
+    local = chooser[first - 1:last].count(LOCAL) if first else 0
+    return {"first_step": first, "steps": last - first + 1, LOCAL: local, PLANNER: last - first + 1 - local}
+
+
+def step_decomposition(sources: list[str], new_voxels: list[int], path: list, cell_m: float) -> dict:
+    """Where a mission's steps went, per source (the local agent's choices, `local`; the global planner's,
+    `planner`): `steps`; `idle`, steps that discovered no voxel; `revisits`, steps that ended on a cell of the
+    path before them (cells of `cell_m`, the move length, counted from the start, which is visited; a move
+    refused by a collision ends where it began, so it is a revisit); `handover_wait`, the local idle steps in a
+    row right before each global plan, added up (the steps the handover rule waited); `plans`, the runs of
+    planner steps (a plan made again after a collision on the way included), and `barren_plans` those after which
+    the local agent flew and discovered nothing before the next plan or the end. And the time between
+    discoveries: the start
+    (its first scan) is one, each step with new voxels another; `gap_median` / `gap_max` are the steps from each
+    to the next (null with no second discovery), `longest_idle_run` the longest run of steps without any, also
+    at the end of the mission. `sources` and `new_voxels` are per step, `path` per position (the start first)."""
+    assert len(sources) == len(new_voxels) == len(path) - 1, "one source and one count per step, a pose more"
+    start = np.asarray(path[0], dtype=np.float64)
+    cells = [tuple(np.rint((np.asarray(p) - start) / cell_m).astype(int)) for p in path]
+    visited, counts = {cells[0]}, {LOCAL: dict.fromkeys(("steps", "idle", "revisits"), 0)}
+    counts[PLANNER] = dict(counts[LOCAL])
+    idle = [voxels == 0 for voxels in new_voxels]
+    chooser = [LOCAL if source == LOCAL else PLANNER for source in sources]
+    waiting = handover_wait = plans = barren_plans = 0  # waiting: local idle steps in a row
+    found_since_plan = None  # whether the local agent discovered anything since the last plan (None: no plan yet)
+    for step, (who, quiet, cell) in enumerate(zip(chooser, idle, cells[1:])):
+        counts[who]["steps"] += 1
+        counts[who]["idle"] += quiet
+        counts[who]["revisits"] += cell in visited
+        visited.add(cell)
+        if who == PLANNER and (step == 0 or chooser[step - 1] == LOCAL):  # a plan begins
+            handover_wait += waiting
+            plans += 1
+            barren_plans += found_since_plan is False
+            found_since_plan = False
+        elif who == LOCAL and not quiet and found_since_plan is not None:
+            found_since_plan = True
+        waiting = waiting + 1 if who == LOCAL and quiet else 0
+    barren_plans += found_since_plan is False and chooser[-1] == LOCAL
+    discoveries = [0] + [step for step, quiet in enumerate(idle, start=1) if not quiet]
+    gaps = np.diff(discoveries)
+    return {**counts, "handover_wait": handover_wait, "plans": plans, "barren_plans": barren_plans,
+            "discoveries": len(discoveries),
+            "gap_median": float(np.median(gaps)) if gaps.size else None,
+            "gap_max": int(gaps.max()) if gaps.size else None,
+            "longest_idle_run": _longest_idle_run(idle, chooser)}
+
+
+def steps_summary(decompositions: list[dict]) -> dict:
+    """Episodes' step decompositions added up: each source's steps, idle steps and revisits summed and as shares
+    of all steps, the median of the episodes' median gaps, the longest gap and the longest idle run (the first
+    episode's of the longest; its first step is in that episode)."""
+    total = max(sum(d[who]["steps"] for d in decompositions for who in (LOCAL, PLANNER)), 1)
+    out = {}
+    for who in (LOCAL, PLANNER):
+        for key in ("steps", "idle", "revisits"):
+            count = sum(d[who][key] for d in decompositions)
+            out[f"{who}_{key}"] = count
+            out[f"{who}_{key}_share"] = round(count / total, 4)
+    out["handover_wait"] = sum(d["handover_wait"] for d in decompositions)
+    out["handover_wait_share"] = round(out["handover_wait"] / total, 4)
+    out["plans"] = sum(d["plans"] for d in decompositions)
+    out["barren_plans"] = sum(d["barren_plans"] for d in decompositions)
+    medians = [d["gap_median"] for d in decompositions if d["gap_median"] is not None]
+    maxima = [d["gap_max"] for d in decompositions if d["gap_max"] is not None]
+    out["gap_median"] = float(np.median(medians)) if medians else None
+    out["gap_max"] = max(maxima) if maxima else None
+    out["longest_idle_run"] = max((d["longest_idle_run"] for d in decompositions), key=lambda run: run["steps"],
+                                  default={"first_step": 0, "steps": 0, LOCAL: 0, PLANNER: 0})
+    return out
+
+
+def world_kind(spec: str) -> str:
+    """'office:seed=3' -> 'office'; every map is of kind 'map'."""
+    return spec.partition(":")[0]
+
+
 def largest_unobserved_m2(mapper: SimulatedMapper) -> float:
     """The largest 8-connected patch of voxels that the ground truth counts as observable from where the robot
     can go (so reachable to look at) and that the robot's map still has unknown, in square metres."""
@@ -145,6 +240,13 @@ def run_episode(world: World, agent_name: str, planner_name: str, seed: int, mis
              "decision_ms_mean": round(float(np.mean(result.decision_ms)), 3) if result.decision_ms else None,
              "steps": result.steps, "end_reason": result.end_reason,
              "planned_segments": [list(segment) for segment in result.planned_segments()]}
+    new_voxels = [voxels for _, _, voxels in run.history]
+    entry["idle_runs"] = [list(span) for span in runs_of([voxels == 0 for voxels in new_voxels])]
+    entry["step_sources"] = step_decomposition(result.sources, new_voxels, result.path, config.step_size)
+    # the same up to the step that reached 90 %: the steps that made steps_to_90 (null when never reached)
+    until = entry["steps_to_90"]
+    entry["step_sources_to_90"] = None if until is None else step_decomposition(
+        result.sources[:until], new_voxels[:until], result.path[:until + 1], config.step_size)
     entry["largest_unobserved_m2"] = round(largest_unobserved_m2(mapper), 2)
     entry["premature_end"] = premature_end(result.end_reason, entry["largest_unobserved_m2"])
     return entry, result.path, run.io.known_map()
@@ -161,7 +263,18 @@ def summary(episodes: list[dict]) -> dict:
             "collisions_by_rule": {rule: sum(e["collisions_by_rule"][rule] for e in episodes)
                                    for rule in COLLISION_RULES},
             "premature_ends": sum(e["premature_end"] for e in episodes),
-            "decision_ms_p50": round(float(np.median(decisions)), 3) if decisions else None}
+            "decision_ms_p50": round(float(np.median(decisions)), 3) if decisions else None,
+            "step_sources": steps_summary([e["step_sources"] for e in episodes]),
+            "step_sources_to_90": steps_summary([e["step_sources_to_90"] for e in episodes
+                                                 if e["step_sources_to_90"] is not None])}
+
+
+def summary_by_kind(episodes: list[dict]) -> dict[str, dict]:
+    """summary() of the episodes of each world kind (world_kind), kinds in the order they first appear."""
+    kinds: dict[str, list[dict]] = {}
+    for e in episodes:
+        kinds.setdefault(world_kind(e["world"]), []).append(e)
+    return {kind: summary(group) for kind, group in kinds.items()}
 
 
 TIE_COVERAGE = 0.005  # two worlds' mean final coverages this close are a tie (the small maps every agent completes)

@@ -165,3 +165,38 @@ def learning_curve_bands(runs: dict[str, tuple[list[int], list[float], list[floa
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+STEP_KINDS = (("local agent, discovering", "tab:red"), ("local agent, idle", "mistyrose"),
+              ("global plan, discovering", "tab:purple"), ("global plan, idle", "thistle"))
+
+
+def steps_plot(episodes: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, title: str = "Where the steps went",
+               marks: dict[str, int | None] | None = None) -> Path:
+    """A timeline per episode, step by step: chosen by the local agent or flown from a global plan, and whether
+    it discovered voxels or was idle (`episodes`: name -> (planned, idle), a flag of each per step); `marks` a
+    step per episode drawn as a tick (steps to 90 %)."""
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+    names = list(episodes)
+    longest = max((len(planned) for planned, _ in episodes.values()), default=1)
+    grid = np.full((len(names), longest), np.nan)
+    for row, (planned, idle) in enumerate(episodes.values()):
+        grid[row, :len(planned)] = 2 * np.asarray(planned, dtype=int) + np.asarray(idle, dtype=int)
+    fig, ax = plt.subplots(figsize=(10, 0.35 * len(names) + 1.3), layout="constrained")
+    colours = ListedColormap([colour for _, colour in STEP_KINDS])
+    ax.imshow(grid, cmap=colours, vmin=-0.5, vmax=3.5, aspect="auto", interpolation="nearest",
+              extent=(0.5, longest + 0.5, len(names) - 0.5, -0.5))
+    handles = [Patch(facecolor=colour, label=label) for label, colour in STEP_KINDS]
+    ticks = [(row, (marks or {}).get(name)) for row, name in enumerate(names)]
+    for row, step in ticks:
+        if step is not None:
+            ax.plot([step, step], [row - 0.45, row + 0.45], color="black", linewidth=2)
+    if any(step is not None for _, step in ticks):
+        handles.append(plt.Line2D([], [], color="black", linewidth=2, label="90 % coverage"))
+    ax.set_yticks(range(len(names)), names)
+    ax.set(xlabel="step", title=title)
+    fig.legend(handles=handles, loc="outside right upper")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

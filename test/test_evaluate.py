@@ -23,9 +23,10 @@ from mav_explore_rl.learner_config import LearnerConfig
 
 MAZE = SHARED_MAPS / "turtlebot4_maze" / "maze.yaml"
 EPISODE_KEYS = {"world", "seed", "coverage", "final_coverage", "steps_to_90", "distance_m", "collisions",
-                "planner_calls", "decision_ms_p50", "largest_unobserved_m2", "premature_end", "collisions_by_rule"}
+                "planner_calls", "decision_ms_p50", "largest_unobserved_m2", "premature_end", "collisions_by_rule",
+                "step_sources", "step_sources_to_90"}
 SUMMARY_KEYS = {"mean_final_coverage", "median_steps_to_90", "collisions_per_100_steps", "premature_ends",
-                "collisions_by_rule", "decision_ms_p50"}
+                "collisions_by_rule", "decision_ms_p50", "step_sources", "step_sources_to_90"}
 
 
 def evaluate(*args) -> subprocess.CompletedProcess:
@@ -45,12 +46,18 @@ def check_result(result: dict, agent: str, episodes: int, max_steps: int) -> Non
         reached = [k for k, c in enumerate(coverage) if c >= 0.9]
         assert episode["steps_to_90"] == (reached[0] if reached else None)
         assert sum(episode["collisions_by_rule"].values()) == episode["collisions"]
+        steps = episode["step_sources"]
+        assert steps["local"]["steps"] + steps["planner"]["steps"] == episode["steps"]
         assert episode["premature_end"] == (episode["end_reason"] not in ("step_budget", "distance_budget")
                                             and episode["largest_unobserved_m2"] >= PREMATURE_M2)
     assert SUMMARY_KEYS <= set(result["summary"])
     assert result["summary"]["premature_ends"] == sum(e["premature_end"] for e in result["episodes"])
     finals = [e["final_coverage"] for e in result["episodes"]]
     assert result["summary"]["mean_final_coverage"] == pytest.approx(sum(finals) / len(finals), abs=1e-4)
+    kinds = {e["world"].partition(":")[0] for e in result["episodes"]}
+    assert set(result["by_kind"]) == kinds
+    by_kind = [k["step_sources"] for k in result["by_kind"].values()]
+    assert sum(k["local_steps"] + k["planner_steps"] for k in by_kind) == sum(e["steps"] for e in result["episodes"])
 
 
 def test_agents_on_a_real_map_share_their_coverage_plot(tmp_path):
@@ -60,6 +67,12 @@ def test_agents_on_a_real_map_share_their_coverage_plot(tmp_path):
     assert frontier.returncode == 0, frontier.stdout + frontier.stderr
     result = json.loads((tmp_path / "frontier.json").read_text())
     check_result(result, "frontier", 2, 1200)
+    table = frontier.stdout.splitlines()  # where the steps went: a row per episode, then per world kind
+    assert table[0] == "where the steps went, whole missions:"
+    assert table[1].split()[:4] == ["episode", "coverage", "to", "90"]
+    assert table[2].startswith("turtlebot4_maze/maze #0") and table[3].startswith("rooms:seed=3 #0")
+    assert table[4].startswith("map (all)") and table[5].startswith("rooms (all)")
+    assert table[6] == "where the steps went, up to 90 % coverage:"
     maze = result["episodes"][0]
     assert maze["world"] == f"map:{MAZE}" and maze["final_coverage"] >= 0.9 and maze["steps_to_90"] is not None
     assert maze["end_reason"] == "no_reachable_frontier" and not maze["premature_end"]
@@ -74,7 +87,8 @@ def test_agents_on_a_real_map_share_their_coverage_plot(tmp_path):
     assert set(curves["turtlebot4_maze/maze"]) == {"frontier (seed 0)", "random + best-position (seed 5)",
                                                    "random + best-position (seed 6)"}
     pictures = {p.name for p in plots.glob("*.png")}
-    assert {"coverage_turtlebot4_maze_maze.png", "coverage_rooms_seed_3.png"} <= pictures
+    assert {"coverage_turtlebot4_maze_maze.png", "coverage_rooms_seed_3.png", "steps_frontier.png",
+            "steps_random_best_position.png"} <= pictures
     assert len([p for p in pictures if p.startswith("trajectory_")]) == 4
     assert all((plots / p).stat().st_size > 10_000 for p in pictures)
 
@@ -135,6 +149,22 @@ def test_the_dqn_agent_runs_a_model_of_mav_explore_train(tmp_path):
                    "--json", tmp_path / "dqn.json")
     assert run.returncode == 0, run.stdout + run.stderr
     check_result(json.loads((tmp_path / "dqn.json").read_text()), "dqn", 1, 60)
+
+
+def test_the_handover_to_the_global_planner_is_set_on_the_command_line(tmp_path):
+    """--stuck-steps and --stuck-collisions (MissionConfig's fields): set out of reach, no step is the planner's;
+    the JSON says what the missions flew with; a value out of range is refused, naming the setting."""
+    run = evaluate("--agent", "random", "--global-planner", "best-position", "--worlds", "rooms:seed=3",
+                   "--max-steps", 200, "--stuck-steps", 10**6, "--stuck-collisions", 10**6,
+                   "--json", tmp_path / "never.json")
+    assert run.returncode == 0, run.stdout + run.stderr
+    result = json.loads((tmp_path / "never.json").read_text())
+    assert result["mission"]["stuck_steps"] == result["mission"]["stuck_collisions"] == 10**6
+    episode = result["episodes"][0]
+    assert episode["step_sources"]["planner"]["steps"] == 0 and episode["planned_segments"] == []
+    assert episode["step_sources"]["local"]["steps"] == episode["steps"] == 200
+    run = evaluate("--agent", "random", "--worlds", "rooms:seed=3", "--stuck-steps", 0, "--json", tmp_path / "o.json")
+    assert run.returncode == 2 and "'stuck_steps' = 0 is outside its range" in run.stdout, run.stdout + run.stderr
 
 
 def test_a_world_that_cannot_be_loaded_fails_before_any_episode(tmp_path):
