@@ -8,6 +8,8 @@ so rays and moves never leave the grid. A world may have at most MAX_WORLD_CELLS
 """
 from __future__ import annotations
 
+import dataclasses
+
 import inspect
 import math
 from dataclasses import dataclass
@@ -808,4 +810,6 @@ def make_world(spec: str, resolution: float = 0.2) -> World:
         if not (options[name].is_integer() and 0 <= options[name] <= 100_000):
             raise WorldSpecError(f"world spec '{spec}': option '{name}' must be a whole number in [0, 100000]")
     kwargs = {k: int(v) if k in integer_options else v for k, v in options.items()}
-    return builders[kind](seed, resolution=resolution, **kwargs)
+    world = builders[kind](seed, resolution=resolution, **kwargs)
+    # named as given: the builder's name keeps only the seed, and two worlds of other options would share it
+    return dataclasses.replace(world, spec=spec) if kwargs else world

@@ -437,3 +437,10 @@ def write_world_pictures(directory: Path = PICTURES, seed: int = 1) -> None:
 
 if __name__ == "__main__":
     write_world_pictures()
+
+
+def test_a_world_made_with_options_is_named_with_them():
+    """Evaluations key their episodes by the world's name: two rooms worlds of seed 0 and other sizes must not
+    share one (the name kept only the seed)."""
+    assert make_world("rooms:seed=0,width=12,height=8").spec == "rooms:seed=0,width=12,height=8"
+    assert make_world("rooms:seed=0").spec == "rooms:seed=0"
