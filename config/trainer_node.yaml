@@ -7,7 +7,7 @@ trainer_node:
     learning_rate: 0.0001
     learning_rate_final_fraction: 1.0  # share of the rate it falls to, linearly, over total_steps (1: constant)
     batch_size: 32
-    buffer_size: 200000        # transitions; ~6 KB each (bit-packed frames of 3 channels)
+    buffer_size: 200000        # transitions; ~4 KB each (2 bit-packed channels; the trail redrawn)
     learning_starts: 5000      # environment steps before the first update
     train_freq: 4              # environment steps (over all actors) per update
     target_update: 2000        # environment steps between target syncs
@@ -41,6 +41,7 @@ trainer_node:
     actors: 8                  # most env_nodes whose transitions are taken
     frames: 4                  # frames per stacked observation
     submap_size: 128           # cells per side of the actors' submaps
+    resolution: 0.2            # m per cell of the actors' submaps (the trails are redrawn in them)
     seed: 0
     torch_threads: 1
     device: cpu                # cuda on a GPU learner host

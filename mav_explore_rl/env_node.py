@@ -37,7 +37,7 @@ from mav_explore_rl.env import MavExploreEnv
 from mav_explore_rl.exploration import ladder_epsilon
 from mav_explore_rl.interface import GET_ACTION_SERVICE, PROGRESS_QOS, PROGRESS_TOPIC, TRANSITIONS_QOS, \
     TRANSITIONS_TOPIC
-from mav_explore_rl.transitions import SendWindow, TransitionBatcher
+from mav_explore_rl.transitions import Records, SendWindow, Stream, TransitionBatcher
 from mav_explore_ros.runtime import StartupError, declare, spin_node, stop_requested
 
 POLICIES = ("random", "server")
@@ -47,6 +47,23 @@ RESEND_S = 2.0  # a get_action request unanswered this long is sent again (a ser
 def image_message(rgb: np.ndarray, header) -> Image:
     return Image(header=header, height=rgb.shape[0], width=rgb.shape[1], encoding="rgb8", is_bigendian=0,
                  step=rgb.shape[1] * 3, data=rgb.tobytes())
+
+
+def batch_message(actor_id: int, sequence: int, policy_version: int, records: Records) -> TransitionBatch:
+    """Records as a TransitionBatch (trainer_node.batch_records reads it back)."""
+    msg = TransitionBatch(actor_id=actor_id, incarnation=records.incarnation, sequence=sequence,
+                          policy_version=policy_version, frame_channels=records.frame_shape[0],
+                          frame_height=records.frame_shape[1], frame_width=records.frame_shape[2])
+    # Typed arrays are taken as they are; numpy arrays or lists would be checked element by element.
+    msg.frames = array.array("B", records.frames.tobytes())
+    msg.actions = array.array("b", records.actions.tobytes())
+    msg.rewards = array.array("f", records.rewards.tobytes())
+    msg.endings = array.array("B", records.endings.tobytes())
+    msg.collisions = records.collisions.tolist()
+    msg.allowed = array.array("B", records.allowed.tobytes())
+    if records.corners is not None:
+        msg.corners = array.array("d", records.corners.tobytes())
+    return msg
 
 
 class EnvNode(Node):
@@ -99,10 +116,13 @@ class EnvNode(Node):
         self.policy_client = self.create_client(GetAction, GET_ACTION_SERVICE) if self.policy == "server" else None
         self._pending, self._asked_at = None, 0.0
         size = self.env.transport.config.submap_size
-        self.batcher = TransitionBatcher((self.env.config.frame_channels, size, size), batch_size) \
-            if send_transitions else None
+        # this run of the actor: its batches count from 0 again, and the trainer tells its runs apart by this
+        incarnation = time.time_ns()
+        self.batcher = TransitionBatcher((self.env.config.frame_channels, size, size), batch_size, incarnation,
+                                         trail=self.env.config.trail_steps > 0) if send_transitions else None
         self._batches_sent = 0
-        self.window = SendWindow(self.actor_id, max_ahead) if send_transitions and max_ahead >= 0 else None
+        self.window = SendWindow(self.actor_id, incarnation, max_ahead) \
+            if send_transitions and max_ahead >= 0 else None
         self._waiting_since: float | None = None  # for the trainer
         self._waits, self._waited_s = 0, 0.0
         if send_transitions:
@@ -152,7 +172,8 @@ class EnvNode(Node):
             self._observation, self._info = self.env.reset(seed=self._seed if self._episode == 0 else None)
             self._needs_reset, self._episode_return = False, 0.0
             if self.batcher is not None:
-                self.batcher.start_episode(self._newest_frame(), mask_bits(self._info["allowed"]))
+                self.batcher.start_episode(self._newest_frame(), mask_bits(self._info["allowed"]),
+                                           self._info["submap_origin"])
             self._publish_observation()
             return
         action = self._action()
@@ -164,7 +185,7 @@ class EnvNode(Node):
         self._publish_observation()
         if self.batcher is not None:
             self.batcher.add(action, reward, self._newest_frame(), terminated, truncated, info["collision"],
-                             mask_bits(info["allowed"]))
+                             mask_bits(info["allowed"]), info["submap_origin"])
             if self.batcher.ready():
                 self._send_transitions()
         if terminated or truncated:
@@ -232,7 +253,9 @@ class EnvNode(Node):
                                    f"{self.window.max_ahead}): waiting for it", throttle_duration_sec=5.0)
 
     def _on_progress(self, msg: TrainerProgress) -> None:
-        self.window.on_progress(int(msg.trainer_id), dict(zip(msg.actor_ids, msg.next_sequences)))
+        self.window.on_progress(int(msg.trainer_id), {
+            int(actor): Stream(int(incarnation), int(taken))
+            for actor, incarnation, taken in zip(msg.actor_ids, msg.incarnations, msg.next_sequences)})
         if self._waiting_since is None or self.window.must_wait():
             return
         waited = time.monotonic() - self._waiting_since
@@ -243,18 +266,8 @@ class EnvNode(Node):
         self._timer.reset()
 
     def _send_transitions(self) -> None:
-        records = self.batcher.take()
-        msg = TransitionBatch(actor_id=self.actor_id, sequence=self._batches_sent,
-                              policy_version=self._policy_version, frame_channels=records.frame_shape[0],
-                              frame_height=records.frame_shape[1], frame_width=records.frame_shape[2])
+        msg = batch_message(self.actor_id, self._batches_sent, self._policy_version, self.batcher.take())
         msg.header = Header(stamp=self.get_clock().now().to_msg(), frame_id="map")
-        # Typed arrays are taken as they are; numpy arrays or lists would be checked element by element.
-        msg.frames = array.array("B", records.frames.tobytes())
-        msg.actions = array.array("b", records.actions.tobytes())
-        msg.rewards = array.array("f", records.rewards.tobytes())
-        msg.endings = array.array("B", records.endings.tobytes())
-        msg.collisions = records.collisions.tolist()
-        msg.allowed = array.array("B", records.allowed.tobytes())
         self.transitions_pub.publish(msg)
         self._batches_sent += 1
         if self.window is not None:

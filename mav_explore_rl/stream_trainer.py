@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections import deque
 from pathlib import Path
 
+from mav_explore_mapper.config import MapperConfig
 from mav_explore_rl.checkpoints import CHECKPOINT_FILE, MODEL_FILE, policy_checkpoint, save, weights_bytes
 from mav_explore_rl.learner import DQNLearner
 from mav_explore_rl.preprocessing import frame_channels
@@ -19,9 +20,10 @@ class StreamTrainer:
 
     def __init__(self, config, frame_shape: tuple[int, int, int] = (2, 128, 128), frames: int = 4, actors: int = 8,
                  publish_every: int = 100, seed: int = 0, no_reverse: bool = False, trail_steps: int = 0,
-                 no_revisit_steps: int = 0, device: str = "cpu"):
+                 no_revisit_steps: int = 0, device: str = "cpu", resolution: float = MapperConfig().resolution):
         """`no_reverse`, `trail_steps`, `no_revisit_steps`: the actors' rules (EnvConfig's); the models say so, to
-        be served so."""
+        be served so. With a trail, the replay redraws it from the frames' window corners, in cells of
+        `resolution` metres (the actors' mapper's)."""
         self.config, self.publish_every, self.no_reverse = config, publish_every, no_reverse
         self.trail_steps, self.no_revisit_steps = trail_steps, no_revisit_steps
         if frame_shape[0] != frame_channels(trail_steps):
@@ -31,7 +33,8 @@ class StreamTrainer:
                                   seed=seed)
         self.replay = ReplayBuffer(config.buffer_size, frame_shape=frame_shape, frames=frames, n_step=config.n_step,
                                    gamma=config.gamma, prioritized=config.prioritized, alpha=config.alpha,
-                                   beta0=config.beta0, actors=actors)
+                                   beta0=config.beta0, actors=actors, trail_steps=trail_steps,
+                                   resolution=resolution)
         self.feeder = TransitionFeeder(self.replay)
         self.losses: deque[float] = deque(maxlen=100)  # the latest, for progress logs
         self.version = 0  # of the weights last handed out

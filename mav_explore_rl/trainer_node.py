@@ -35,11 +35,15 @@ from mav_explore_rl.transitions import Records
 from mav_explore_ros.runtime import StartupError, declare, declare_settings, spin_node
 
 def batch_records(msg: TransitionBatch):
+    corners = np.frombuffer(msg.corners, dtype=np.float64)
     return Records(np.frombuffer(msg.frames, dtype=np.uint8), np.frombuffer(msg.actions, dtype=np.int8),
                    np.frombuffer(msg.rewards, dtype=np.float32), np.frombuffer(msg.endings, dtype=np.uint8),
                    np.array(msg.collisions, dtype=bool),
                    (int(msg.frame_channels), int(msg.frame_height), int(msg.frame_width)),
-                   np.frombuffer(msg.allowed, dtype=np.uint8) if len(msg.allowed) else None)  # none sent: all
+                   np.frombuffer(msg.allowed, dtype=np.uint8) if len(msg.allowed) else None,  # none sent: all
+                   int(msg.incarnation),
+                   # (x, y) rows; an odd count is kept as it came, for the feeder to refuse
+                   (corners.reshape(-1, 2) if corners.size % 2 == 0 else corners) if corners.size else None)
 
 
 class TrainerNode(Node):
@@ -53,7 +57,7 @@ class TrainerNode(Node):
         actors = declare(self, "actors", 8, "most actors (env_nodes) whose transitions are taken", 1, 1024)
         # what the actors' observations are made of: the environment's and the mapper's settings
         (frames,) = declare_settings(self, EnvConfig, only=("frames",)).values()
-        (size,) = declare_settings(self, MapperConfig, only=("submap_size",)).values()
+        mapper = declare_settings(self, MapperConfig, only=("submap_size", "resolution"))  # the trails' cells
         seed = declare(self, "seed", 0, "seed of the network and the replay sampling", 0, 2**31 - 1)
         threads = declare(self, "torch_threads", 1, "threads torch may use for updates", 1, 256)
         device = declare(self, "device", "cpu", "torch device of the updates: cpu, or cuda on a GPU learner host")
@@ -73,9 +77,10 @@ class TrainerNode(Node):
                                f"(cuda available: {torch.cuda.is_available()})")
         torch.set_num_threads(threads)
         try:
+            size = mapper["submap_size"]
             self.trainer = StreamTrainer(config, (frame_channels(trail_steps), size, size), frames, actors,
                                          self.publish_every, seed, rules["no_reverse"], trail_steps,
-                                         rules["no_revisit_steps"], device)
+                                         rules["no_revisit_steps"], device, mapper["resolution"])
         except ValueError as exc:
             raise StartupError(f"trainer settings refused: {exc}") from exc
         self.output = Path(output) if output else None
@@ -97,10 +102,12 @@ class TrainerNode(Node):
             return
         self._publish_progress()
         if trainer.feeder.lost_batches != lost:
+            per_actor = ", ".join(f"actor {actor}: {stream.lost_batches}"
+                                  for actor, stream in trainer.feeder.streams().items() if stream.lost_batches)
             self.get_logger().warning(
-                f"{trainer.feeder.lost_batches} batches lost so far, {trainer.feeder.dropped} transitions skipped "
-                "(an actor with max_batches_ahead:=-1, or more actors than the subscription's depth holds)",
-                throttle_duration_sec=5.0)
+                f"{trainer.feeder.lost_batches} batches lost so far ({per_actor} in their current runs), "
+                f"{trainer.feeder.dropped} transitions skipped (an actor with max_batches_ahead:=-1, or more actors "
+                "than the subscription's depth holds)", throttle_duration_sec=5.0)
         if due:
             self._publish_weights()
         every = self.checkpoint_every
@@ -109,10 +116,12 @@ class TrainerNode(Node):
 
     def _publish_progress(self) -> None:
         feeder, learner = self.trainer.feeder, self.trainer.learner
-        taken = feeder.next_sequences()
+        streams = feeder.streams()
         self.progress_pub.publish(TrainerProgress(
             header=Header(stamp=self.get_clock().now().to_msg()), trainer_id=self.trainer_id,
-            actor_ids=list(taken), next_sequences=list(taken.values()), steps=learner.steps,
+            actor_ids=list(streams), incarnations=[s.incarnation for s in streams.values()],
+            next_sequences=[s.next_sequence for s in streams.values()],
+            actor_lost_batches=[s.lost_batches for s in streams.values()], steps=learner.steps,
             updates=learner.updates, skipped=feeder.dropped, lost_batches=feeder.lost_batches))
 
     def _publish_weights(self) -> None:

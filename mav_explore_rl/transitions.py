@@ -3,13 +3,19 @@
 - Transitions travel in batches of records (TransitionBatch): `TransitionBatcher` collects an actor's episodes
   with bit-packed frames; `TransitionFeeder` writes received batches into a ReplayBuffer, one replay actor per
   sender, and skips to the sender's next episode when a batch was lost (its chain of frames is broken).
+- A frame's path trail does not travel: it is a function of the poses, so a record carries the frame's window
+  corner instead and the trainer's replay redraws the trail at sample time, as it stores it (4,096 bytes of
+  frame and 16 of corner a record instead of 6,144).
 - Actors are paced, not dropped: the trainer says how far it has taken each actor's stream
-  (`TransitionFeeder.next_sequences`), and an actor's `SendWindow` makes it wait while it is more than
-  `max_ahead` batches ahead of that (a sample-to-insert rate limiter, as Reverb's), so that the graph learns with
-  the updates per environment step of `train_freq`, as `mav-explore train` does.
+  (`TransitionFeeder.streams`), and an actor's `SendWindow` makes it wait while it is more than `max_ahead`
+  batches ahead of that (a sample-to-insert rate limiter, as Reverb's), so that the graph learns with the updates
+  per environment step of `train_freq`, as `mav-explore train` does.
+- A stream is one run of an actor (its `incarnation`, the actor's start time): a restarted actor counts its
+  batches from 0 again, so the trainer starts its stream anew and the actor reads only its own run's progress.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +49,8 @@ class Records:
     collisions: np.ndarray   # (N,) bool
     frame_shape: tuple[int, int, int]
     allowed: np.ndarray | None = None  # (N,) uint8: each frame's allowed moves as 4 bits (None: all)
+    incarnation: int = 0  # the sending actor's run: records continue the chain of the batch before only within one
+    corners: np.ndarray | None = None  # (N, 2) float64: each frame's window corner, its trail left out (None: kept)
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -52,29 +60,40 @@ class Records:
 
 
 class TransitionBatcher:
-    """An actor's side: collects records and hands out a batch when `batch_size` are waiting or an episode ends."""
+    """An actor's side: collects records and hands out a batch when `batch_size` are waiting or an episode ends.
+    With `trail`, a frame's last channel is its path trail: it is left out, and each frame's window corner is
+    sent instead (the trainer redraws the trail from the corners)."""
 
-    def __init__(self, frame_shape: tuple[int, int, int], batch_size: int):
-        self.frame_shape, self.batch_size = tuple(frame_shape), batch_size
+    def __init__(self, frame_shape: tuple[int, int, int], batch_size: int, incarnation: int = 0,
+                 trail: bool = False):
+        self.frame_shape, self.batch_size, self.incarnation, self.trail = \
+            tuple(frame_shape), batch_size, incarnation, trail
+        self.sent_shape = (self.frame_shape[0] - 1,) + self.frame_shape[1:] if trail else self.frame_shape
         self._clear()
 
     def _clear(self) -> None:
-        self._frames, self._actions, self._rewards, self._endings, self._collisions, self._allowed = \
-            [], [], [], [], [], []
+        self._frames, self._actions, self._rewards, self._endings, self._collisions, self._allowed, \
+            self._corners = [], [], [], [], [], [], []
 
-    def start_episode(self, frame: np.ndarray, allowed: int = ALL_MOVES) -> None:
-        """`allowed`: the frame's allowed moves as 4 bits (shield.mask_bits)."""
-        self._record(frame, EPISODE_START, 0.0, RUNNING, False, allowed)
+    def start_episode(self, frame: np.ndarray, allowed: int = ALL_MOVES, corner=None) -> None:
+        """`allowed`: the frame's allowed moves as 4 bits (shield.mask_bits); `corner`: its window's corner (x, y)
+        in metres (the environment's info["submap_origin"]), needed with a trail."""
+        self._record(frame, EPISODE_START, 0.0, RUNNING, False, allowed, corner)
 
     def add(self, action: int, reward: float, frame: np.ndarray, terminated: bool, truncated: bool,
-            collision: bool, allowed: int = ALL_MOVES) -> None:
+            collision: bool, allowed: int = ALL_MOVES, corner=None) -> None:
         self._record(frame, action, reward, TERMINATED if terminated else TRUNCATED if truncated else RUNNING,
-                     collision, allowed)
+                     collision, allowed, corner)
 
-    def _record(self, frame, action, reward, ending, collision, allowed) -> None:
+    def _record(self, frame, action, reward, ending, collision, allowed, corner) -> None:
         frame = np.asarray(frame)
         if frame.shape != self.frame_shape:
             raise ValueError(f"a frame is {self.frame_shape}, got {frame.shape}")
+        if self.trail:
+            if corner is None:
+                raise ValueError("frames with a trail are sent without it: every frame's window corner is needed")
+            frame = frame[:-1]
+            self._corners.append(corner)
         self._frames.append(frame)
         self._actions.append(action)
         self._rewards.append(reward)
@@ -86,13 +105,23 @@ class TransitionBatcher:
         return len(self._actions) >= self.batch_size or (bool(self._endings) and self._endings[-1] != RUNNING)
 
     def take(self) -> Records:
-        frames = np.stack(self._frames) if self._frames else np.zeros((0,) + self.frame_shape, dtype=np.uint8)
+        frames = np.stack(self._frames) if self._frames else np.zeros((0,) + self.sent_shape, dtype=np.uint8)
+        corners = np.array(self._corners, dtype=np.float64).reshape(-1, 2) if self.trail else None
         records = Records(pack_frames(frames), np.array(self._actions, dtype=np.int8),
                           np.array(self._rewards, dtype=np.float32), np.array(self._endings, dtype=np.uint8),
-                          np.array(self._collisions, dtype=bool), self.frame_shape,
-                          np.array(self._allowed, dtype=np.uint8))
+                          np.array(self._collisions, dtype=bool), self.sent_shape,
+                          np.array(self._allowed, dtype=np.uint8), self.incarnation, corners)
         self._clear()
         return records
+
+
+@dataclass
+class Stream:
+    """How far the trainer has taken one actor's current run: the batch it expects next (every one before it taken
+    or lost) and the batches missing from the run's sequence since the first taken."""
+    incarnation: int
+    next_sequence: int
+    lost_batches: int = 0
 
 
 class TransitionFeeder:
@@ -102,18 +131,18 @@ class TransitionFeeder:
     def __init__(self, replay: ReplayBuffer):
         self.replay = replay
         self._slots: dict[int, int] = {}
-        self._next_sequence: dict[int, int] = {}
+        self._streams: dict[int, Stream] = {}
         self._in_episode: dict[int, bool] = {}
         self.dropped = 0  # records skipped because their episode's start was lost
-        self.lost_batches = 0  # missing from the senders' sequences, since the first taken of each
+        self.lost_batches = 0  # missing from the senders' sequences, all runs of all actors
 
-    def next_sequences(self) -> dict[int, int]:
-        """{actor id: the sequence of its batch expected next}: how far each sender's stream is taken."""
-        return dict(self._next_sequence)
+    def streams(self) -> dict[int, Stream]:
+        """{actor id: its current run's stream}: how far each sender is taken, and what it lost."""
+        return {actor: dataclasses.replace(stream) for actor, stream in self._streams.items()}
 
     def feed(self, actor_id: int, sequence: int, records: Records) -> int:
-        """Write one batch; the environment steps it added. PolicyError (nothing written) for a malformed batch
-        or a sender beyond the buffer's actors."""
+        """Write one batch; the environment steps it added. PolicyError (nothing written) for a malformed batch,
+        a sender beyond the buffer's actors, or a batch of the current run at or before one already taken."""
         self._check(records)
         if actor_id not in self._slots:
             if len(self._slots) >= self.replay.actors:
@@ -121,18 +150,30 @@ class TransitionFeeder:
                                   f"{self.replay.actors} actors ({sorted(self._slots)})")
             self._slots[actor_id] = len(self._slots)
         slot = self._slots[actor_id]
-        expected = self._next_sequence.get(actor_id, sequence)
-        if expected != sequence:
-            self._in_episode[actor_id] = False  # a batch was lost (or the sender restarted): the chain is broken
-            self.lost_batches += max(sequence - expected, 0)
-        self._next_sequence[actor_id] = sequence + 1
+        stream = self._streams.get(actor_id)
+        if stream is None or stream.incarnation != records.incarnation:
+            # its first batch, or the first of a restarted actor: the stream starts where this run is found
+            stream = self._streams[actor_id] = Stream(records.incarnation, sequence)
+            self._in_episode[actor_id] = False
+        if sequence < stream.next_sequence:
+            raise PolicyError(f"batch {sequence} of actor {actor_id} refused: batches up to "
+                              f"{stream.next_sequence - 1} of its run were taken")
+        if sequence > stream.next_sequence:
+            self._in_episode[actor_id] = False  # batches were lost: the chain is broken
+            stream.lost_batches += sequence - stream.next_sequence
+            self.lost_batches += sequence - stream.next_sequence
+        stream.next_sequence = sequence + 1
         frames = unpack_frames(records.frames, len(records), records.frame_shape)
+        if records.corners is not None:
+            # the replay takes whole frames and keeps all but their trail channel, which it redraws: an empty one
+            frames = np.concatenate([frames, np.zeros((len(records), 1) + frames.shape[2:], np.uint8)], axis=1)
+        corners = [None] * len(records) if records.corners is None else records.corners
         allowed = np.full(len(records), ALL_MOVES, dtype=np.uint8) if records.allowed is None else records.allowed
         added = 0
         for k in range(len(records)):
             action = int(records.actions[k])
             if action == EPISODE_START:
-                self.replay.start_episode(slot, frames[k], allowed=int(allowed[k]))
+                self.replay.start_episode(slot, frames[k], allowed=int(allowed[k]), corner=corners[k])
                 self._in_episode[actor_id] = True
                 continue
             if not self._in_episode.get(actor_id, False):
@@ -140,15 +181,29 @@ class TransitionFeeder:
                 continue
             ending = int(records.endings[k])
             self.replay.add(slot, action, float(records.rewards[k]), frames[k], ending == TERMINATED,
-                            ending == TRUNCATED, action, bool(records.collisions[k]), int(allowed[k]))
+                            ending == TRUNCATED, action, bool(records.collisions[k]), int(allowed[k]),
+                            next_corner=corners[k])
             self._in_episode[actor_id] = ending == RUNNING
             added += 1
         return added
 
     def _check(self, records: Records) -> None:
-        n, shape = len(records), tuple(records.frame_shape)
-        if shape != tuple(self.replay.frame_shape):
-            raise PolicyError(f"transition frames are {shape}, this trainer stores {tuple(self.replay.frame_shape)}")
+        n, shape, replay = len(records), tuple(records.frame_shape), self.replay
+        if replay.trail_steps:
+            wanted = (replay.frame_shape[0] - 1,) + tuple(replay.frame_shape[1:])
+            if shape != wanted or records.corners is None:
+                raise PolicyError(
+                    f"transition frames are {shape}{' with' if records.corners is not None else ' without'} window "
+                    f"corners; this trainer takes {wanted} and a corner per frame (it redraws the "
+                    f"{replay.trail_steps}-pose path trail from them; an actor from before the trail left the wire "
+                    "sends it as a third channel)")
+            if records.corners.shape != (n, 2) or not np.all(np.isfinite(records.corners)):
+                raise PolicyError(f"a transition batch of {n} records needs {n} finite corners (x, y), got "
+                                  f"{records.corners.shape}")
+        elif shape != tuple(replay.frame_shape) or records.corners is not None:
+            corners = " with window corners" if records.corners is not None else ""
+            raise PolicyError(f"transition frames are {shape}{corners}, this trainer stores "
+                              f"{tuple(replay.frame_shape)} (no trail to redraw)")
         lengths = {"rewards": len(records.rewards), "endings": len(records.endings),
                    "collisions": len(records.collisions)}
         if records.allowed is not None:
@@ -167,11 +222,13 @@ class TransitionFeeder:
 
 class SendWindow:
     """An actor's side of the trainer's rate limit: it waits while it has sent more than `max_ahead` batches that
-    the trainer it hears from has not taken, and before it hears from any. Batches sent before a trainer was first
-    heard from are not counted against that one: a restarted trainer takes the stream as it finds it."""
+    the trainer it hears from has not taken, and before it hears from any. Only the progress of its own run
+    (`incarnation`) counts: a trainer still reporting an earlier run of this actor id has taken none of this one's.
+    Batches sent before a trainer was first heard from are not counted against that one: a restarted trainer takes
+    the stream as it finds it."""
 
-    def __init__(self, actor_id: int, max_ahead: int):
-        self.actor_id, self.max_ahead = actor_id, max_ahead
+    def __init__(self, actor_id: int, incarnation: int, max_ahead: int):
+        self.actor_id, self.incarnation, self.max_ahead = actor_id, incarnation, max_ahead
         self.sent = 0
         self.trainer_id: int | None = None
         self._taken = 0
@@ -179,10 +236,12 @@ class SendWindow:
     def on_sent(self) -> None:
         self.sent += 1
 
-    def on_progress(self, trainer_id: int, next_sequences: dict[int, int]) -> None:
+    def on_progress(self, trainer_id: int, streams: dict[int, Stream]) -> None:
         if trainer_id != self.trainer_id:
             self.trainer_id, self._taken = trainer_id, self.sent
-        self._taken = max(self._taken, next_sequences.get(self.actor_id, 0))
+        stream = streams.get(self.actor_id)
+        if stream is not None and stream.incarnation == self.incarnation:
+            self._taken = max(self._taken, stream.next_sequence)
 
     def ahead(self) -> int:
         """Batches sent that the trainer has not taken yet."""

@@ -22,7 +22,8 @@ from mav_explore_rl.env_config import EnvConfig
 from mav_explore_rl.learner_config import LearnerConfig
 from mav_explore_rl.replay import ReplayBuffer
 from mav_explore_rl.stream_trainer import StreamTrainer
-from mav_explore_rl.transitions import SendWindow, TransitionBatcher, TransitionFeeder
+from mav_explore_rl.checkpoints import PolicyError
+from mav_explore_rl.transitions import SendWindow, Stream, TransitionBatcher, TransitionFeeder
 
 # 128 x 128 pooled by 8 is 16 x 16: the small torso, so that four processes train fast on 2 cores.
 SMALL = LearnerConfig(hidden=16, pool=8, buffer_size=1000, learning_starts=50, batch_size=8, train_freq=4,
@@ -148,9 +149,11 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
 
 
-def progress_message(trainer_id: int, taken: dict[int, int]):
+def progress_message(trainer_id: int, taken: dict[int, Stream]):
     from mav_explore_msgs.msg import TrainerProgress
-    return TrainerProgress(trainer_id=trainer_id, actor_ids=list(taken), next_sequences=list(taken.values()))
+    return TrainerProgress(trainer_id=trainer_id, actor_ids=list(taken),
+                           incarnations=[s.incarnation for s in taken.values()],
+                           next_sequences=[s.next_sequence for s in taken.values()])
 
 
 def steps_in(batch) -> int:
@@ -159,69 +162,206 @@ def steps_in(batch) -> int:
 
 # ----------------------------------------------------------------------------------- the rate limit, without ROS
 def test_a_send_window_waits_beyond_its_limit_and_takes_a_restarted_trainer_as_it_finds_it():
-    window = SendWindow(actor_id=3, max_ahead=2)
+    window = SendWindow(actor_id=3, incarnation=40, max_ahead=2)
     assert window.must_wait()  # no trainer heard yet
-    window.on_progress(trainer_id=1, next_sequences={})
+    window.on_progress(trainer_id=1, streams={})
     for sent in range(1, 4):
         assert not window.must_wait()
         window.on_sent()
         assert window.ahead() == sent
     assert window.must_wait()  # 3 ahead, limit 2
-    window.on_progress(1, {3: 1, 7: 50})  # another actor's progress is not this one's
+    window.on_progress(1, {3: Stream(40, 1), 7: Stream(40, 50)})  # another actor's progress is not this one's
     assert window.ahead() == 2 and not window.must_wait()
     window.on_sent()
     assert window.must_wait()
     window.on_progress(2, {})  # a restarted trainer: what was sent before is not its to take
     assert window.ahead() == 0 and not window.must_wait()
-    window.on_progress(2, {3: 4})
+    window.on_progress(2, {3: Stream(40, 4)})
     assert window.ahead() == 0
 
 
-def test_the_feeder_says_how_far_each_stream_is_taken_and_counts_lost_batches():
+def test_a_send_window_takes_no_progress_of_an_earlier_run_of_its_actor_id():
+    """A restarted actor counts its batches from 0 again, while the trainer still reports the earlier run's 20."""
+    window = SendWindow(actor_id=3, incarnation=41, max_ahead=2)
+    window.on_progress(1, {3: Stream(incarnation=40, next_sequence=20)})
+    for _ in range(3):
+        window.on_sent()
+    assert window.ahead() == 3 and window.must_wait()
+    window.on_progress(1, {3: Stream(incarnation=41, next_sequence=2)})
+    assert window.ahead() == 1 and not window.must_wait()
+
+
+def one_start(incarnation: int = 0):
+    batcher = TransitionBatcher((2, 8, 8), batch_size=1, incarnation=incarnation)
+    batcher.start_episode(np.zeros((2, 8, 8), np.uint8))
+    return batcher.take()
+
+
+def test_the_feeder_says_how_far_each_stream_is_taken_and_counts_lost_batches_per_actor():
     feeder = TransitionFeeder(ReplayBuffer(100, frame_shape=(2, 8, 8), frames=4, actors=2))
     for actor, sequence in ((5, 0), (5, 1), (9, 10), (5, 4), (9, 11)):
-        batcher = TransitionBatcher((2, 8, 8), batch_size=1)
-        batcher.start_episode(np.zeros((2, 8, 8), np.uint8))
-        feeder.feed(actor, sequence, batcher.take())
-    assert feeder.next_sequences() == {5: 5, 9: 12}
-    assert feeder.lost_batches == 2  # actor 5's 2 and 3; actor 9 was first taken from at 10
+        feeder.feed(actor, sequence, one_start())
+    assert feeder.streams() == {5: Stream(0, 5, lost_batches=2), 9: Stream(0, 12)}  # actor 9 first taken at 10
+    assert feeder.lost_batches == 2
+    with pytest.raises(PolicyError, match="batch 3 of actor 5 refused: batches up to 4 of its run were taken"):
+        feeder.feed(5, 3, one_start())
+
+
+def test_the_feeder_starts_a_restarted_actors_stream_anew():
+    """The new run's batch 0 is neither a duplicate nor a loss; its episode chain is not the earlier run's."""
+    rng = np.random.default_rng(6)
+    feeder = TransitionFeeder(ReplayBuffer(100, frame_shape=(2, 8, 8), frames=4, actors=1))
+    frame = lambda: (rng.integers(0, 2, (2, 8, 8)) * 255).astype(np.uint8)  # noqa: E731
+    first = TransitionBatcher((2, 8, 8), batch_size=3, incarnation=40)
+    first.start_episode(frame())
+    first.add(1, 0.5, frame(), False, False, False)
+    for sequence in range(3):
+        feeder.feed(5, sequence, first.take() if sequence == 0 else one_start(40))
+    restarted = TransitionBatcher((2, 8, 8), batch_size=3, incarnation=41)
+    restarted.add(2, 0.5, frame(), False, False, False)  # a record whose episode start is not in this run
+    restarted.start_episode(frame())
+    restarted.add(3, 0.5, frame(), False, False, False)
+    assert feeder.feed(5, 0, restarted.take()) == 1 and feeder.dropped == 1
+    assert feeder.streams() == {5: Stream(41, 1)} and feeder.lost_batches == 0
+
+
+def test_frames_cross_the_wire_without_their_trail_and_the_trainers_replay_samples_the_env_observations():
+    """env_node's batches of a seeded flight (the default rules: a 100-pose trail) through the serialized
+    TransitionBatch into the trainer's feeder: each record carries two channels and its window corner, under
+    4,200 bytes on the wire (6,152 with the trail as a third channel), and the replay, which redraws the trail,
+    samples the stacks the environment observed byte for byte. A batch with the trail as a third channel is
+    refused, saying why."""
+    from mav_explore_msgs.msg import TransitionBatch
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from mav_explore_rl.env import MavExploreEnv
+    from mav_explore_rl.env_node import batch_message
+    from mav_explore_rl.trainer_node import batch_records
+    from mav_explore_rl.training import replay_trail
+    env = MavExploreEnv(world="rooms", config=RULES, denoiser=None)
+    channels = RULES.frame_channels
+    replay = ReplayBuffer(60, frame_shape=(channels, 128, 128), frames=RULES.frames, actors=1, **replay_trail(RULES))
+    feeder = TransitionFeeder(replay)
+    batcher = TransitionBatcher((channels, 128, 128), batch_size=16, trail=True)
+    rng = np.random.default_rng(8)
+    observation, info = env.reset(seed=4)
+    batcher.start_episode(observation[-channels:], corner=info["submap_origin"])
+    observed, wire_bytes, records, sequence = [observation], 0, 0, 0
+    for step in range(200):
+        action = int(rng.integers(4))
+        observation, reward, terminated, truncated, info = env.step(action)
+        batcher.add(action, reward, observation[-channels:], terminated, truncated, info["collision"],
+                    corner=info["submap_origin"])
+        observed.append(observation)
+        if terminated or truncated or step % 90 == 89:
+            observation, info = env.reset()
+            batcher.start_episode(observation[-channels:], corner=info["submap_origin"])
+            observed.append(observation)
+        if batcher.ready():
+            wire = serialize_message(batch_message(0, sequence, 0, batcher.take()))
+            batch = deserialize_message(wire, TransitionBatch)
+            wire_bytes, records = wire_bytes + len(wire), records + len(batch.actions)
+            feeder.feed(0, sequence, batch_records(batch))
+            sequence += 1
+    env.close()
+    assert wire_bytes / records < 4_200, f"{wire_bytes / records:.0f} bytes a record on the wire"
+    sampled = replay.sample(48, np.random.default_rng(9))
+    observed = np.stack(observed)
+    assert observed[sampled.indices][:, 2::3].any(), "no trail in the sampled frames: nothing compared"
+    np.testing.assert_array_equal(sampled.observations, observed[sampled.indices])
+    np.testing.assert_array_equal(sampled.next_observations, observed[sampled.indices + 1])
+    whole = TransitionBatcher((channels, 128, 128), batch_size=1)  # an actor that sends the trail as a channel
+    whole.start_episode(observation[-channels:])
+    with pytest.raises(PolicyError, match=r"frames are \(3, 128, 128\) without window corners; this trainer takes "
+                                          r"\(2, 128, 128\) and a corner per frame \(it redraws the 100-pose"):
+        feeder.feed(0, sequence, whole.take())
 
 
 # --------------------------------------------------------------------------------------------------- the graph
+PACED_ACTOR_ARGS = ["-p", "send_transitions:=true", "-p", "transition_batch:=4", "-p", "max_batches_ahead:=2",
+                    "-p", "world:=rooms:seed=2"]
+
+
+class PlayedTrainer:
+    """The test plays trainer_node towards env_node actors: it publishes their progress itself and checks every
+    batch against it (no run may send beyond the sequence its latest progress allows)."""
+
+    def __init__(self, ros, owned):
+        from mav_explore_msgs.msg import TrainerProgress, TransitionBatch
+
+        from mav_explore_rl.interface import PROGRESS_QOS, TRANSITIONS_QOS
+        self.allowed: dict[int, int] = {}  # per run (incarnation): the highest sequence it may send
+        self.runs: dict[int, list[int]] = {}  # per run, in order of arrival: the sequences received
+        self.transitions = ros.create_subscription(TransitionBatch, "transitions", self._on_batch, TRANSITIONS_QOS)
+        owned.append(self.transitions)
+        owned.append(ros.create_publisher(TrainerProgress, "trainer_progress", PROGRESS_QOS))
+        self.progress = owned[-1]
+
+    def _on_batch(self, msg) -> None:
+        allowed = self.allowed.get(msg.incarnation, 2)  # max_batches_ahead:=2 of a run not taken from yet
+        assert msg.sequence <= allowed, f"batch {msg.sequence} sent, the progress allowed up to {allowed}"
+        self.runs.setdefault(msg.incarnation, []).append(msg.sequence)
+
+    def publish(self, trainer_id: int, taken: dict[int, Stream]) -> None:
+        for stream in taken.values():
+            self.allowed[stream.incarnation] = stream.next_sequence + 2
+        self.progress.publish(progress_message(trainer_id, taken))
+
+
 def test_an_actor_waits_for_the_trainer_and_never_runs_more_than_its_limit_ahead(start_node, ros, owned):
     """env_node sends nothing before it hears from a trainer, then at most max_batches_ahead + 1 batches beyond
     what the trainer says it has taken (here the test plays the trainer), says that it waits and for how long,
     and takes a restarted trainer as it finds it."""
-    from mav_explore_msgs.msg import TrainerProgress, TransitionBatch
-
-    from mav_explore_rl.interface import PROGRESS_QOS, TRANSITIONS_QOS
-    allowed = [-1]  # the highest sequence the progress published so far lets the actor send
-    batches = []
-
-    def on_batch(msg) -> None:
-        assert msg.sequence <= allowed[0], f"batch {msg.sequence} sent, the progress allowed up to {allowed[0]}"
-        batches.append(msg.sequence)
-    transitions = ros.create_subscription(TransitionBatch, "transitions", on_batch, TRANSITIONS_QOS)
-    owned.append(transitions)
-    owned.append(ros.create_publisher(TrainerProgress, "trainer_progress", PROGRESS_QOS))
-    progress = owned[-1]
+    trainer = PlayedTrainer(ros, owned)
     log = rosout_watcher(ros, owned, "env_node")
     start_node("mapper_node", ["-p", "world:=rooms:seed=2"])
-    actor = start_node("env_node", ["-p", "send_transitions:=true", "-p", "transition_batch:=4", "-p",
-                                    "max_batches_ahead:=2", "-p", "world:=rooms:seed=2"])
+    actor = start_node("env_node", PACED_ACTOR_ARGS)
     wait_until(lambda: any("waiting for trainer_node" in text for text in log)
-               and transitions.get_publisher_count() >= 1, TIMEOUT_S, "env_node waiting, its publisher matched",
-               spin_node=ros, process=actor)
+               and trainer.transitions.get_publisher_count() >= 1, TIMEOUT_S, "env_node waiting, its publisher "
+               "matched", spin_node=ros, process=actor)
+    batches = lambda: [sequence for run in trainer.runs.values() for sequence in run]  # noqa: E731
     for trainer_id, taken, last in ((1, {}, 2), (1, {0: 3}, 5), (2, {}, 8)):
-        allowed[0] = last
-        progress.publish(progress_message(trainer_id, taken))
-        wait_until(lambda: len(batches) == last + 1, TIMEOUT_S, f"batches up to {last}", spin_node=ros,
+        if trainer_id == 2:  # a restarted trainer: the 6 batches sent before are not its to take
+            trainer.allowed[next(iter(trainer.runs))] = last
+        trainer.publish(trainer_id, {actor: Stream(*trainer.runs, sequence) for actor, sequence in taken.items()})
+        wait_until(lambda: len(batches()) == last + 1, TIMEOUT_S, f"batches up to {last}", spin_node=ros,
                    process=actor)
         if last == 2:
             wait_until(lambda: any("3 batches ahead of trainer_node (limit 2): waiting" in text for text in log),
                        TIMEOUT_S, "env_node saying it waits", spin_node=ros, process=actor)
-    assert batches == list(range(9))
+    assert len(trainer.runs) == 1 and batches() == list(range(9))
     assert any(re.fullmatch(r"waited \d+\.\d+ s for trainer_node \(1 waits, .*", text) for text in log), log
+
+
+def test_a_restarted_actor_is_paced_from_its_own_run_not_from_the_earlier_ones(start_node, ros, owned):
+    """An env_node killed and started again counts its batches from 0, while the trainer's latest progress still
+    says how far it took the earlier run of that actor id (12 batches): the new run is held to its own
+    max_batches_ahead + 1 batches beyond what the trainer took of it, not let run 12 batches unpaced."""
+    trainer = PlayedTrainer(ros, owned)
+    start_node("mapper_node", ["-p", "world:=rooms:seed=2"])
+    actor = start_node("env_node", PACED_ACTOR_ARGS)
+    wait_until(lambda: trainer.transitions.get_publisher_count() >= 1, TIMEOUT_S, "env_node's publisher matched",
+               spin_node=ros, process=actor)
+    trainer.publish(1, {})
+    taken = 0
+    while taken < 12:  # the trainer takes each batch of the first run as it comes
+        wait_until(lambda: trainer.runs and len(next(iter(trainer.runs.values()))) > taken, TIMEOUT_S,
+                   f"batch {taken} of the first run", spin_node=ros, process=actor)
+        (first, sequences), = trainer.runs.items()
+        taken = len(sequences)
+        trainer.publish(1, {0: Stream(first, taken)})
+    actor.proc.send_signal(signal.SIGKILL)
+    actor.proc.wait(timeout=10)
+    actor = start_node("env_node", PACED_ACTOR_ARGS)
+    waiting = lambda: "3 batches ahead of trainer_node (limit 2): waiting" in actor.output()  # noqa: E731
+    second = lambda: trainer.runs.get(next((run for run in trainer.runs if run != first), None), [])  # noqa: E731
+    wait_until(lambda: waiting() and len(second()) == 3, TIMEOUT_S, "the restarted actor's 3 batches, then it "
+               "waiting", spin_node=ros, process=actor)
+    (restarted,) = set(trainer.runs) - {first}
+    trainer.publish(1, {0: Stream(restarted, 3)})
+    wait_until(lambda: len(second()) == 6, TIMEOUT_S, "batches 3 to 5 of the restarted actor", spin_node=ros,
+               process=actor)
+    assert second() == list(range(6)), trainer.runs
 
 
 def test_four_processes_learn_over_ros_lose_nothing_and_exit_cleanly(start_node, ros, owned, tmp_path):
@@ -268,7 +408,7 @@ def test_four_processes_learn_over_ros_lose_nothing_and_exit_cleanly(start_node,
     wait_until(lambda: list(progress[-1].next_sequences) == [len(batches)], TIMEOUT_S, "every batch taken",
                spin_node=ros, process=processes[1])
     last = progress[-1]
-    assert (last.lost_batches, last.skipped) == (0, 0)
+    assert (last.lost_batches, last.skipped, list(last.actor_lost_batches)) == (0, 0, [0])
     assert last.steps == sum(steps_in(b) for b in batches), "steps sent and steps learned differ"
     first = next(p for p in progress if p.steps >= 2 * SMALL.learning_starts)
     ratio = (last.updates - first.updates) / (last.steps - first.steps)
@@ -278,6 +418,50 @@ def test_four_processes_learn_over_ros_lose_nothing_and_exit_cleanly(start_node,
         assert process.proc.returncode == 0, f"{process.name} exited {process.proc.returncode}:\n{process.output()}"
     assert load_policy(out / "model.pt").shape == (CHANNELS, 128)
     assert torch.load(out / "checkpoint.pt", weights_only=False)["learner"]["steps"] > SMALL.learning_starts
+
+
+def test_a_silent_actor_does_not_stall_the_learner_and_its_lost_batch_is_counted(start_node, ros, owned):
+    """Two actors: env_node, and the test as actor 7, which sends its batches 0 and 2 (1 is withheld) and then
+    falls silent, never reading the trainer's progress. The trainer learns on from env_node's steps at train_freq's
+    ratio, counts actor 7's one lost batch and none of env_node's, says so, and exits cleanly."""
+    from mav_explore_msgs.msg import TrainerProgress, TransitionBatch
+
+    from mav_explore_rl.env_node import batch_message
+    from mav_explore_rl.interface import PROGRESS_QOS, TRANSITIONS_QOS
+    progress = []
+    owned.append(ros.create_subscription(TrainerProgress, "trainer_progress", progress.append, PROGRESS_QOS))
+    owned.append(ros.create_publisher(TransitionBatch, "transitions", TRANSITIONS_QOS))
+    silent = owned[-1]
+    trainer = start_node("trainer_node", SMALL_ARGS)
+    wait_until(lambda: silent.get_subscription_count() >= 1 and progress, TIMEOUT_S, "trainer_node's subscription "
+               "and progress", spin_node=ros, process=trainer)
+    rng = np.random.default_rng(7)
+    frame = lambda: (rng.integers(0, 2, (RULES.frame_channels, 128, 128)) * 255).astype(np.uint8)  # noqa: E731
+    for sequence in (0, 1, 2):
+        batcher = TransitionBatcher((RULES.frame_channels, 128, 128), batch_size=4, incarnation=1, trail=True)
+        batcher.start_episode(frame(), corner=(0.0, 0.0))
+        for action in range(3):
+            batcher.add(action, 0.5, frame(), False, False, False, corner=(0.2 * action, 0.0))
+        if sequence != 1:
+            silent.publish(batch_message(7, sequence, 0, batcher.take()))
+    wait_until(lambda: 7 in progress[-1].actor_ids and progress[-1].lost_batches == 1, TIMEOUT_S,
+               "actor 7's batches taken, one lost", spin_node=ros, process=trainer)
+    start_node("mapper_node", ["-p", "world:=rooms:seed=2"])
+    actor = start_node("env_node", ["-p", "send_transitions:=true", "-p", "transition_batch:=16", "-p",
+                                    "world:=rooms:seed=2"])
+    learned = 2 * SMALL.learning_starts + 200
+    wait_until(lambda: progress[-1].steps >= learned, TIMEOUT_S, f"{learned} steps learned", spin_node=ros,
+               process=actor)
+    last = progress[-1]
+    lost = dict(zip(last.actor_ids, last.actor_lost_batches))
+    assert lost == {7: 1, 0: 0} and last.lost_batches == 1, lost
+    first = next(p for p in progress if p.steps >= 2 * SMALL.learning_starts)
+    assert (last.updates - first.updates) / (last.steps - first.steps) == pytest.approx(1 / SMALL.train_freq,
+                                                                                       rel=0.05)
+    assert "1 batches lost so far (actor 7: 1 in their current runs)" in trainer.output(), trainer.output()[-3000:]
+    for process in (actor, trainer):
+        assert process.stop(signal.SIGINT, timeout=3.0) <= 3.0, f"{process.name}:\n{process.output()}"
+        assert process.proc.returncode == 0, f"{process.name} exited {process.proc.returncode}:\n{process.output()}"
 
 
 # ------------------------------------------------------------------------------------------------ the server
