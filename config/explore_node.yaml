@@ -6,9 +6,9 @@ explore_node:
     settle_scans: 5               # live: answers without progress after which a move counts as refused
     agent: dqn                    # local agent: dqn (policy_server_node's get_action), frontier, random
     policy_namespace: ""          # where policy_server_node serves get_action (agent dqn)
-    global_planner: best-position # none, best-position, frontier (a goal may name another)
+    global_planner: frontier      # none, best-position, frontier (a goal may name another)
     max_steps: 3000               # step budget of a mission whose goal gives none
-    stuck_steps: 10               # steps without discoveries before the global planner takes over
+    stuck_steps: 3                # steps without discoveries before the global planner takes over
     stuck_collisions: 3           # collisions in a row before the global planner takes over
     check_every: 25               # steps between frontier checks when there is no global planner
     seed: 0                       # seed of the random agent

@@ -8,7 +8,7 @@
   <arg name="seed" default="0" description="the mapper's first episode seed (the spawn)"/>
   <arg name="map_period" default="1.0" description="seconds between publications of the whole map"/>
   <arg name="agent" default="dqn" description="local agent: dqn (asks the policy server), frontier or random"/>
-  <arg name="planner" default="best-position" description="global planner: none, best-position or frontier"/>
+  <arg name="planner" default="frontier" description="global planner: none, best-position or frontier"/>
   <arg name="max_steps" default="3000" description="step budget of a mission whose goal gives none"/>
   <arg name="start_on_launch" default="false" description="true: one mission at start, then explore_node exits"/>
   <arg name="checkpoint" default="shipped" description="the policy server's model: shipped, a model.pt, or none"/>

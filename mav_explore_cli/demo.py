@@ -4,7 +4,7 @@ package's launch files.
 record.launch.xml (recorder_node) and mission.launch.xml (mapper_node simulating the map, policy_server_node
 serving the shipped model, explore_node) run under this project's launcher, every node its own process. Once the
 recorder records the mission's topics, this process sends explore_node an `explore` goal (the DQN as local agent,
-the best-position planner by default) and follows its feedback; when the mission has ended, it stops the nodes,
+the frontier planner by default) and follows its feedback; when the mission has ended, it stops the nodes,
 reads the bag back, draws the coverage curve and the trajectory from the mapper's recorded answers over the last
 map it published (the steps flown from a global plan in the plan's colour, from the goal's result), checks the bag,
 and prints a summary line. The summary says what was flown (world, seed, spawn: the pose of the episode's first
@@ -58,7 +58,7 @@ def add_parser(commands) -> None:
                         help="world spec (default: the Willow Garage floor plan from ../shared/maps)")
     parser.add_argument("--steps", type=int, default=MissionConfig.max_steps, help="the mission's step budget")
     parser.add_argument("--agent", choices=("dqn", "frontier", "random"), default="dqn")
-    parser.add_argument("--global-planner", choices=("none", "best-position", "frontier"), default="best-position")
+    parser.add_argument("--global-planner", choices=("none", "best-position", "frontier"), default="frontier")
     parser.add_argument("--model", type=Path, help="the dqn agent's model.pt or the run folder of mav-explore train "
                         "holding it (default: the shipped model)")
     parser.add_argument("--seed", type=int, default=0,

@@ -63,7 +63,7 @@ class ExploreNode(Node):
         self.agent_name = declare(self, "agent", "dqn", f"local agent: {', '.join(AGENTS)} (dqn: policy_server_node)")
         self.policy_service = namespaced(declare(self, "policy_namespace", "",
                                                  "namespace of policy_server_node (agent dqn)"), GET_ACTION_SERVICE)
-        self.planner_name = declare(self, "global_planner", "best-position",
+        self.planner_name = declare(self, "global_planner", "frontier",
                                     f"global planner: none, {', '.join(PLANNERS)}")
         # the mission's settings but those each goal gives (a goal's max_steps 0: this node's)
         self.mission_settings = declare_settings(self, MissionConfig, skip=GOAL_SETTINGS)

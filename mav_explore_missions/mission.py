@@ -35,7 +35,10 @@ STEP_BUDGET, DISTANCE_BUDGET = "step_budget", "distance_budget"
 class MissionConfig:
     max_steps: int = setting(3000, "the mission step budget: moves before a mission ends at `step_budget`", 1, 10**7)
     max_distance_m: float = setting(0.0, "distance budget in metres (0: none)", 0.0, 1e6)
-    stuck_steps: int = setting(10, "steps without discoveries before the global planner takes over", 1, 10**6)
+    # 3, not the thesis' 10: with the frontier planner a stuck DQN handed over after 3 idle steps reached 90 % on the
+    # suite in 0.99x the frontier baseline's median steps, after 10 in 1.23x with best-position (most of its idle
+    # steps were the wait; docs/experiments/mission-handover.md). With best-position, 3 mostly adds barren plans.
+    stuck_steps: int = setting(3, "steps without discoveries before the global planner takes over", 1, 10**6)
     stuck_collisions: int = setting(3, "collisions in a row before the global planner takes over", 1, 10**6)
     check_every: int = setting(25, "steps between frontier checks when there is no global planner", 1, 10**6)
     return_home: bool = setting(False, "fly back to the start when the mission ends")

@@ -60,7 +60,7 @@ class EnvConfig:
                                                         "planners' robot radius)", 0.0, 100.0)
     # The mission's regime: the policy goes on from where the global planner lands it.
     handover_steps: int = setting(0, "steps in a row without discoveries after which the global planner "
-                                     "(best-position) flies the robot on (0: never; missions hand over after 10)",
+                                     "(best-position) flies the robot on (0: never; missions hand over to the frontier planner after 3)",
                                   0, 10**9)
     # mav_explore_rl.shaping; 0.1: a 0.5 m step toward the frontier earns 5 idle penalties. A small gain, with
     # no_reverse only (docs/experiments/training-move-back.md).

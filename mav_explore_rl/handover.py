@@ -1,6 +1,6 @@
 """The mission's regime in training (EnvConfig.handover_steps): when the policy is stuck, the best-position
-planner flies the robot on, as a mission does (mav_explore_missions.mission), on the whole known map of the
-in-process mapper."""
+planner flies the robot on, as missions did before their default became the frontier planner after 3 idle steps
+(docs/decisions/0014), on the whole known map of the in-process mapper."""
 from __future__ import annotations
 
 from typing import Callable

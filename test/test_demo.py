@@ -20,12 +20,12 @@ def test_the_demo_explores_a_real_map_over_ros_and_records_it(tmp_path):
     # the explore goal's result says which steps a global plan flew: the trajectory colours them (the shipped model
     # needs the planner on this map: two runs with the 100 k-step model)
     segments = summary["planned_segments"]
-    assert segments and all(1 <= first <= last <= 150 and kind in ("best-position", "home")
+    assert segments and all(1 <= first <= last <= 150 and kind in ("frontier", "home")
                             for first, last, kind in segments)
     assert summary["bag_topics"]["/action"]["count"] == 150
     # every process of the launch files, each stopped cleanly once the mission had ended
     assert summary["exit_codes"] == {"recorder_node": 0, "mapper_node": 0, "policy_server_node": 0,
                                      "explore_node": 0}, summary["exit_codes"]
-    assert "coverage" in result.stdout.splitlines()[-1] and "dqn + best-position" in result.stdout
+    assert "coverage" in result.stdout.splitlines()[-1] and "dqn + frontier" in result.stdout
     for picture in ("coverage.png", "trajectory.png"):
         assert (tmp_path / picture).read_bytes()[:4] == b"\x89PNG"

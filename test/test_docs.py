@@ -3,6 +3,7 @@ prints), every relative link of README.md and docs/ leads to a file, and the com
 models stays small."""
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 from pathlib import Path
@@ -58,8 +59,21 @@ def test_results_command_fails_on_a_folder_without_summaries(tmp_path, capsys):
     class Args:
         full = False
         folder = tmp_path
+        kinds = None
     assert results.run(Args()) == 2
     assert "does not hold the results' summaries" in capsys.readouterr().out
+
+
+def test_results_kinds_refuses_evaluations_of_other_episodes(tmp_path, capsys):
+    heldout = ROOT / "docs" / "eval" / "heldout"
+    fewer = json.loads((heldout / "dqn_frontier.json").read_text())
+    fewer["episodes"] = fewer["episodes"][:-1]
+    (tmp_path / "fewer.json").write_text(json.dumps(fewer))
+
+    class Args:
+        kinds = [heldout / "frontier_none.json", tmp_path / "fewer.json"]
+    assert results.run(Args()) == 2
+    assert "fewer was not flown on the baseline's episodes" in capsys.readouterr().out
 
 
 def test_results_interval_is_seeded_and_brackets_the_mean():
@@ -93,3 +107,13 @@ def test_tree_outside_the_models_is_at_most_10_mb():
     total = sum(sizes.values())
     largest = sorted(sizes.items(), key=lambda item: -item[1])[:5]
     assert total <= MAX_TREE_BYTES, f"{total / 1e6:.1f} MB committed outside the models; largest: {largest}"
+
+
+def test_the_held_out_table_is_what_the_results_command_prints_from_the_committed_evaluations():
+    page = (ROOT / "docs" / "experiments" / "mission-handover.md").read_text()
+    table = _between(page, "<!-- kinds: begin -->", "<!-- kinds: end -->")
+    command = next(line for line in page.splitlines() if line.startswith("mav-explore results --kinds"))
+    continued = page[page.index(command):].split("\n")
+    words = " ".join(line.rstrip("\\ ") for line in continued[:3]).split()[3:]
+    paths = [ROOT / word.replace("$H", "docs/eval/heldout") for word in words]
+    assert table == results.kinds_table(paths), "mission-handover.md's table differs: paste the command's output"
