@@ -12,6 +12,7 @@ env_node:
     epsilon: 0.0             # chance of a random move instead of the policy server's (when actors is 0)
     actors: 0                # >0: epsilon from Ape-X's ladder for this many actors, replacing epsilon
     actor_index: 0           # this actor's place on the ladder, 0 (explores most) .. actors - 1
+    noisy_exploration: false # true: the policy server's action under this actor's own noisy-layer noise (learning)
     send_transitions: false  # true: publish the episodes on transitions for trainer_node
     transition_batch: 32     # transitions per batch (an episode's end sends at once)
     max_batches_ahead: 4     # batches sent that trainer_node has not taken, beyond which it waits (-1: never)

@@ -9,3 +9,4 @@ policy_server_node:
     drive: false               # true: follow the mapper's step_result and publish its next action
     mapper_namespace: ""       # the mapper to drive ("" = this node's namespace)
     torch_threads: 1
+    noise_seed: 0              # seed of the actors' noise streams (with each actor id) for requests that explore

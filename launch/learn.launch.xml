@@ -42,6 +42,7 @@
       <param name="policy" value="server"/>
       <param name="wait_for_mapper" value="true"/>
       <param name="send_transitions" value="true"/>
+      <param name="noisy_exploration" value="true"/>
       <param name="epsilon" value="$(var epsilon)"/>
       <remap from="get_action" to="/get_action"/>
       <remap from="transitions" to="/transitions"/>
@@ -62,6 +63,7 @@
       <param name="policy" value="server"/>
       <param name="wait_for_mapper" value="true"/>
       <param name="send_transitions" value="true"/>
+      <param name="noisy_exploration" value="true"/>
       <param name="epsilon" value="$(var epsilon)"/>
       <remap from="get_action" to="/get_action"/>
       <remap from="transitions" to="/transitions"/>
@@ -82,6 +84,7 @@
       <param name="policy" value="server"/>
       <param name="wait_for_mapper" value="true"/>
       <param name="send_transitions" value="true"/>
+      <param name="noisy_exploration" value="true"/>
       <param name="epsilon" value="$(var epsilon)"/>
       <remap from="get_action" to="/get_action"/>
       <remap from="transitions" to="/transitions"/>
@@ -102,6 +105,7 @@
       <param name="policy" value="server"/>
       <param name="wait_for_mapper" value="true"/>
       <param name="send_transitions" value="true"/>
+      <param name="noisy_exploration" value="true"/>
       <param name="epsilon" value="$(var epsilon)"/>
       <remap from="get_action" to="/get_action"/>
       <remap from="transitions" to="/transitions"/>

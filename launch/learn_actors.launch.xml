@@ -35,6 +35,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -56,6 +57,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -77,6 +79,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -98,6 +101,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -119,6 +123,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -140,6 +145,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -161,6 +167,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -182,6 +189,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -203,6 +211,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -224,6 +233,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -245,6 +255,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -266,6 +277,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -287,6 +299,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -308,6 +321,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -329,6 +343,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>
@@ -350,6 +365,7 @@
         <param name="policy" value="server"/>
         <param name="wait_for_mapper" value="true"/>
         <param name="send_transitions" value="true"/>
+        <param name="noisy_exploration" value="true"/>
         <remap from="get_action" to="/get_action"/>
         <remap from="transitions" to="/transitions"/>
         <remap from="trainer_progress" to="/trainer_progress"/>

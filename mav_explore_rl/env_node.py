@@ -15,7 +15,8 @@ the mapper through its own rclpy context, exactly as a training script would.
   cannot take in time are lost).
 - exploration: `epsilon` is a fixed chance of a random move instead of the server's; with `actors` > 0 the
   actor takes instead its rate on Ape-X's ladder (mav_explore_rl/exploration.py) from `actor_index`, so many
-  actors explore from 0.4 down to nearly greedy.
+  actors explore from 0.4 down to nearly greedy. With `noisy_exploration` it asks the server to explore: the
+  action under this actor's own noise of the noisy layers (as `mav-explore train` acts); else the greedy one.
 """
 from __future__ import annotations
 
@@ -85,6 +86,8 @@ class EnvNode(Node):
                          "ladder, epsilon applies; else the ladder's rate replaces epsilon)", 0, 10_000)
         actor_index = declare(self, "actor_index", 0, "this actor's place on that ladder, 0 (explores most) to "
                               "actors - 1", 0, 9_999)
+        self.noisy_exploration = declare(self, "noisy_exploration", False, "ask the policy server for the action "
+                                         "under this actor's own noisy-layer noise instead of the greedy one")
         send_transitions = declare(self, "send_transitions", False,
                                    f"publish the episodes' transitions on '{TRANSITIONS_TOPIC}' for trainer_node")
         batch_size = declare(self, "transition_batch", 32, "transitions per batch (an episode's end sends at once)",
@@ -213,7 +216,7 @@ class EnvNode(Node):
                                           throttle_duration_sec=5.0)
                 return self._random_action()
             request = GetAction.Request(actor_id=self.actor_id, last_action=int(self._info["last_action"]),
-                                        collision=bool(self._info["collision"]))
+                                        collision=bool(self._info["collision"]), explore=self.noisy_exploration)
             request.observation = array.array("B", self._observation.tobytes())
             self._pending, self._asked_at = self.policy_client.call_async(request), time.monotonic()
             self._timer.cancel()

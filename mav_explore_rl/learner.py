@@ -99,7 +99,7 @@ class DQNLearner:
         return out if self.config.atoms == 1 else (out.softmax(dim=2) * self.support).sum(dim=2)
 
     def q_values(self, images, last_actions, collisions, greedy: bool = False) -> np.ndarray:
-        """(B, 4) Q-values; `greedy` uses the noisy layers' mean weights (the policy a server runs), otherwise
+        """(B, 4) Q-values; `greedy` uses the noisy layers' mean weights (the greedy policy; a server's, unless a request explores), otherwise
         their current noise."""
         tensors = self._tensors(images, last_actions, collisions)
         with torch.no_grad():

@@ -31,7 +31,7 @@ EXTRA_FEATURES = ACTIONS + 1  # one-hot last action (all zero at an episode's st
 
 class NoisyLinear(nn.Module):
     """y = (mu_w + sigma_w * eps_w) x + mu_b + sigma_b * eps_b with factorised Gaussian noise; the mean weights
-    alone in eval mode (the greedy policy a server runs)."""
+    alone in eval mode (the greedy policy)."""
 
     def __init__(self, in_features: int, out_features: int, sigma0: float = 0.5):
         super().__init__()
@@ -45,13 +45,15 @@ class NoisyLinear(nn.Module):
         self.reset_noise()
 
     @staticmethod
-    def _scaled(size: int, device) -> torch.Tensor:
-        x = torch.randn(size, device=device)
+    def _scaled(size: int, device, generator: torch.Generator | None) -> torch.Tensor:
+        x = torch.randn(size, generator=generator, device=device)
         return x.sign() * x.abs().sqrt()
 
-    def reset_noise(self) -> None:
-        self.eps_in.copy_(self._scaled(self.eps_in.numel(), self.eps_in.device))
-        self.eps_out.copy_(self._scaled(self.eps_out.numel(), self.eps_out.device))
+    def reset_noise(self, generator: torch.Generator | None = None) -> None:
+        """New noise, drawn from `generator` (one per actor: a policy server's per-actor exploration), or from
+        torch's global stream when None (training)."""
+        self.eps_in.copy_(self._scaled(self.eps_in.numel(), self.eps_in.device, generator))
+        self.eps_out.copy_(self._scaled(self.eps_out.numel(), self.eps_out.device, generator))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
@@ -137,7 +139,7 @@ class QNetwork(nn.Module):
             out = advantage
         return out.squeeze(2) if self.atoms == 1 else out
 
-    def reset_noise(self) -> None:
+    def reset_noise(self, generator: torch.Generator | None = None) -> None:
         for module in self.modules():
             if isinstance(module, NoisyLinear):
-                module.reset_noise()
+                module.reset_noise(generator)

@@ -1,6 +1,8 @@
 """The policy server, torch-free until it is given a policy: greedy actions from the newest weights it accepted,
-on stacked observations or on raw submaps (preprocessed as the environment does, with a frame stack per actor).
-policy_server_node serves it over ROS; a mission's DQN agent asks it in-process."""
+on stacked observations or on raw submaps (preprocessed as the environment does, with a frame stack per actor),
+or, for an actor that asks to explore, the action of the noisy layers under that actor's own noise (Ape-X's
+per-actor exploration with noisy nets). policy_server_node serves it over ROS; a mission's DQN agent asks it
+in-process."""
 from __future__ import annotations
 
 import dataclasses
@@ -26,16 +28,20 @@ class Answer:
 
 
 class PolicyServer:
-    """Greedy actions from the newest accepted weights. Inputs are (channels * frames, size, size) stacks: given
-    whole, or built here from raw submaps with an observation stack per actor (thesis preprocessing, normalised
-    with the submap's own truncation; with `trail_steps`, the actor's path drawn from the submaps' origins).
+    """Greedy actions from the newest accepted weights, or exploring ones under each actor's own noise stream
+    (seeded from `noise_seed` and the actor id, so a run's actors repeat their noise). Inputs are
+    (channels * frames, size, size) stacks: given whole, or built here from raw submaps with an observation stack
+    per actor (thesis preprocessing, normalised with the submap's own truncation; with `trail_steps`, the actor's
+    path drawn from the submaps' origins).
     Every weight swap replaces one reference to a fully built LoadedPolicy."""
 
     def __init__(self, frames: int = 4, size: int = 128, wall_threshold: float = DEFAULT_WALL_THRESHOLD,
-                 trail_steps: int = 0):
+                 trail_steps: int = 0, noise_seed: int = 0):
         self.frames, self.size, self.wall_threshold, self.trail_steps = frames, size, wall_threshold, trail_steps
+        self.noise_seed = noise_seed
         self.policy: LoadedPolicy | None = None
         self._stacks: dict[int, ObservationStack] = {}
+        self._noise = {}  # actor id -> torch.Generator of its noisy-layer noise
 
     @classmethod
     def serving(cls, policy: LoadedPolicy) -> "PolicyServer":
@@ -68,8 +74,9 @@ class PolicyServer:
 
     # ---------------------------------------------------------------------------------------------- requests
     def act_on_observation(self, observation: np.ndarray, last_action: int, collision: bool,
-                           allowed=None) -> Answer:
-        """`observation`: the flat uint8 values of a stacked observation, C order; `allowed`: see act."""
+                           allowed=None, actor: int = 0, explore: bool = False) -> Answer:
+        """`observation`: the flat uint8 values of a stacked observation, C order; `allowed`, `actor`, `explore`:
+        see act."""
         try:
             self._check_extras(last_action, collision)
             observation = np.asarray(observation, dtype=np.uint8)
@@ -81,19 +88,20 @@ class PolicyServer:
                 raise PolicyError("observation values must be 0 or 255")
         except PolicyError as exc:
             return self.answer_error(exc)
-        return self.act(observation.reshape(channels, size, size), last_action, collision, allowed)
+        return self.act(observation.reshape(channels, size, size), last_action, collision, allowed, actor, explore)
 
     def act_on_submap(self, actor: int, esdf: np.ndarray, occupancy: np.ndarray, width: int, height: int,
                       max_distance: float, last_action: int, collision: bool, allowed=None,
-                      origin: tuple[float, float] | None = None, resolution: float = 0.0) -> Answer:
+                      origin: tuple[float, float] | None = None, resolution: float = 0.0,
+                      explore: bool = False) -> Answer:
         """A raw submap joins `actor`'s frame stack (refilled when last_action is -1: an episode's start);
-        `allowed`: see act; `origin`, `resolution`: see observe."""
+        `allowed`, `explore`: see act; `origin`, `resolution`: see observe."""
         try:
             observation = self.observe(actor, esdf, occupancy, width, height, max_distance, last_action, collision,
                                        origin, resolution)
         except PolicyError as exc:
             return self.answer_error(exc)
-        return self.act(observation, last_action, collision, allowed)
+        return self.act(observation, last_action, collision, allowed, actor, explore)
 
     def observe(self, actor: int, esdf: np.ndarray, occupancy: np.ndarray, width: int, height: int,
                 max_distance: float, last_action: int, collision: bool, origin: tuple[float, float] | None = None,
@@ -108,6 +116,14 @@ class PolicyServer:
         if actor not in self._stacks:
             raise PolicyError(f"unknown actor {actor}: send its episode's first submap (last_action -1) first")
         return self._stacks[actor].push(*submap)
+
+    def _noise_of(self, actor: int):
+        """`actor`'s noise stream, made at its first exploring request."""
+        if actor not in self._noise:
+            import torch  # why: torch only once a policy is served (module docstring)
+            seed = int(np.random.SeedSequence([self.noise_seed, actor]).generate_state(1)[0])
+            self._noise[actor] = torch.Generator().manual_seed(seed)
+        return self._noise[actor]
 
     def forget(self, actor: int) -> None:
         self._stacks.pop(actor, None)
@@ -143,15 +159,19 @@ class PolicyServer:
     def answer_error(self, exc: PolicyError) -> Answer:
         return Answer(version=self.policy.version if self.policy else 0, error=str(exc))
 
-    def act(self, observation: np.ndarray, last_action: int, collision: bool, allowed=None) -> Answer:
-        """The greedy action on a checked (channels * frames, size, size) stack among the `allowed` moves ((4,) bool,
+    def act(self, observation: np.ndarray, last_action: int, collision: bool, allowed=None, actor: int = 0,
+            explore: bool = False) -> Answer:
+        """The best action on a checked (channels * frames, size, size) stack among the `allowed` moves ((4,) bool,
         the shield's; all when None); the refused move is never chosen, nor the move back for a policy trained
-        without it (unless it is the only one)."""
+        without it (unless it is the only one). Greedy (the noisy layers' mean weights) unless `explore`: then
+        under `actor`'s next noise sample, as `mav-explore train` acts (the same as greedy without noisy layers)."""
         policy = self.policy  # one model for the whole request, whatever is swapped in meanwhile
         if policy is None:
             return Answer(error="no policy yet: waiting for weights from trainer_node (or give 'checkpoint')")
         learner = policy.learner
-        q = learner.q_values(observation[None], [last_action], [collision], greedy=True)[0]
+        if explore:
+            learner.online.reset_noise(self._noise_of(actor))
+        q = learner.q_values(observation[None], [last_action], [collision], greedy=not explore)[0]
         mask = allowed_actions([last_action], [collision], None if allowed is None else [allowed],
                                learner.config.mask_refused)[0]
         if policy.no_reverse and last_action >= 0 and not collision:

@@ -2,7 +2,9 @@
 
 - Service `get_action` (GetAction): a stacked observation, or a raw LocalMap that joins the frame stack kept for
   the request's actor id (preprocessed as the environment does); answers the action, the Q-values and the
-  version of the weights that answered. A malformed request is answered with `error`, and the server serves on.
+  version of the weights that answered. A request with `explore` is answered under its actor's own noise
+  stream of the noisy layers (seeded from `noise_seed` and the actor id), the others greedily. A malformed
+  request is answered with `error`, and the server serves on.
 - Weights: the `checkpoint` file at start (the shipped model by default; exit code 2 naming it when it is
   missing, corrupt or of other shapes; `none`: no weights until trainer_node's),
   then every PolicyWeights from trainer_node on `policy_weights`. A swap replaces the model whole between two
@@ -50,9 +52,11 @@ class PolicyServerNode(Node):
         drive = declare(self, "drive", False, "follow the mapper's step_result and publish its next action")
         mapper_namespace = declare(self, "mapper_namespace", "", "namespace of the mapper to drive")
         threads = declare(self, "torch_threads", 1, "threads torch may use per request", 1, 256)
+        noise_seed = declare(self, "noise_seed", 0, "seed of the actors' noise streams (with each actor id) for "
+                             "requests that explore", 0, 2**31 - 1)
         import torch  # why: torch loads here, under the node's own signal handling, not at import (see main)
         torch.set_num_threads(threads)
-        self.server = PolicyServer(seen["frames"], size, seen["wall_threshold"], seen["trail_steps"])
+        self.server = PolicyServer(seen["frames"], size, seen["wall_threshold"], seen["trail_steps"], noise_seed)
         if checkpoint == "shipped":
             checkpoint = str(DEFAULT_MODEL)
         if checkpoint not in ("", "none"):
@@ -83,13 +87,14 @@ class PolicyServerNode(Node):
         elif len(request.observation):
             answer = self.server.act_on_observation(np.frombuffer(request.observation, dtype=np.uint8),
                                                     request.last_action, request.collision,
-                                                    bits_mask(request.allowed_moves))
+                                                    bits_mask(request.allowed_moves), request.actor_id,
+                                                    request.explore)
         else:
             answer = self.server.act_on_submap(
                 request.actor_id, np.frombuffer(submap.esdf, dtype=np.float32),
                 np.frombuffer(submap.occupancy, dtype=np.uint8), submap.width, submap.height, submap.max_distance,
                 request.last_action, request.collision, bits_mask(request.allowed_moves),
-                (submap.origin.x, submap.origin.y), submap.resolution)
+                (submap.origin.x, submap.origin.y), submap.resolution, request.explore)
         if answer.error:
             self.get_logger().warning(f"get_action of actor {request.actor_id}: {answer.error}",
                                       throttle_duration_sec=5.0)

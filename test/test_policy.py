@@ -40,8 +40,8 @@ def random_submap(rng, size: int = 128):
     return esdf, occupancy
 
 
-def server_with(seed: int = 0, version: int = 1) -> PolicyServer:
-    server = PolicyServer(frames=4, size=128)
+def server_with(seed: int = 0, version: int = 1, noise_seed: int = 0) -> PolicyServer:
+    server = PolicyServer(frames=4, size=128, noise_seed=noise_seed)
     server.accept(load_policy(weights_bytes(trainer(seed).learner), version))
     return server
 
@@ -156,6 +156,32 @@ def test_the_refused_move_is_never_chosen_again():
         assert again.action != best
         assert again.q_values[best] == max(again.q_values)  # the Q-values themselves are not masked
 
+
+
+def test_exploring_requests_act_under_each_actors_own_seeded_noise_and_greedy_ones_stay_greedy():
+    """Ape-X's per-actor exploration with noisy nets: actors 1 and 2 see one observation under different noise,
+    each actor's next request draws its own next sample, and a server started again repeats every actor's
+    samples whatever the order of the actors; greedy answers stay the mean weights' before and after."""
+    rng = np.random.default_rng(4)
+    observation = np.concatenate([random_frame(rng)] * 4).ravel()
+    server = server_with(seed=3)
+    greedy = server.policy.learner.q_values(observation.reshape(1, 8, 128, 128), [-1], [False], greedy=True)[0]
+    np.testing.assert_array_equal(server.act_on_observation(observation, -1, False).q_values, greedy)
+
+    def explored(server, actor):
+        answer = server.act_on_observation(observation, -1, False, actor=actor, explore=True)
+        assert answer.error == ""
+        return answer.q_values
+    first_of_1, first_of_2, second_of_1 = explored(server, 1), explored(server, 2), explored(server, 1)
+    assert not np.allclose(first_of_1, first_of_2) and not np.allclose(first_of_1, second_of_1)
+    assert not np.allclose(first_of_1, greedy)
+    np.testing.assert_array_equal(server.act_on_observation(observation, -1, False).q_values, greedy)
+
+    again = server_with(seed=3)
+    np.testing.assert_array_equal(explored(again, 1), first_of_1)
+    np.testing.assert_array_equal(explored(again, 1), second_of_1)
+    np.testing.assert_array_equal(explored(again, 2), first_of_2)
+    assert not np.allclose(explored(server_with(seed=3, noise_seed=1), 1), first_of_1)
 
 
 def test_a_model_trained_without_the_move_back_is_served_without_it():

@@ -20,6 +20,7 @@ from mav_explore_rl.checkpoints import load_policy, weights_bytes
 from mav_explore_rl.checkpoints import policy_checkpoint
 from mav_explore_rl.env_config import EnvConfig
 from mav_explore_rl.learner_config import LearnerConfig
+from mav_explore_rl.policy_server import PolicyServer
 from mav_explore_rl.replay import ReplayBuffer
 from mav_explore_rl.stream_trainer import StreamTrainer
 from mav_explore_rl.checkpoints import PolicyError
@@ -48,9 +49,10 @@ def weights_message(learner, version: int):
     return msg
 
 
-def observation_request(observation: np.ndarray, last_action: int = -1, collision: bool = False, actor: int = 0):
+def observation_request(observation: np.ndarray, last_action: int = -1, collision: bool = False, actor: int = 0,
+                        explore: bool = False):
     from mav_explore_msgs.srv import GetAction
-    request = GetAction.Request(actor_id=actor, last_action=last_action, collision=collision)
+    request = GetAction.Request(actor_id=actor, last_action=last_action, collision=collision, explore=explore)
     request.observation = array.array("B", observation.astype(np.uint8).tobytes())
     return request
 
@@ -488,6 +490,31 @@ def test_every_answer_comes_from_one_consistent_model_during_hot_swaps(start_nod
                 np.testing.assert_allclose(answer.q_values, expected[answer.policy_version], rtol=1e-5, atol=1e-6)
                 seen.add(answer.policy_version)
     assert seen == set(expected)
+    clients.close()
+
+
+def test_actors_that_explore_are_answered_under_their_own_seeded_noise_and_the_others_greedily(start_node, ros,
+                                                                                                tmp_path):
+    """Requests with `explore` from actors 1 and 2 on one observation: each gets its own noise stream's next
+    sample, exactly the samples of a PolicyServer of the same noise_seed in this process; greedy requests get the
+    mean weights' Q-values before and after."""
+    checkpoint = tmp_path / "model.pt"
+    torch.save(policy_checkpoint(learner_of(seed=1), trail_steps=RULES.trail_steps), checkpoint)
+    start_node("policy_server_node", ["-p", f"checkpoint:={checkpoint}", "-p", "noise_seed:=5"])
+    local = PolicyServer(4, 128, trail_steps=RULES.trail_steps, noise_seed=5)
+    local.accept(load_policy(checkpoint))
+    rng = np.random.default_rng(3)
+    observation = (rng.integers(0, 2, OBSERVATION_SIZE) * 255).astype(np.uint8)
+    greedy = local.act_on_observation(observation, -1, False).q_values
+    clients = ActionClients(ros)
+    for actor in (1, 2, 1, 1, 2):  # one at a time: each exploring request draws its actor's next sample
+        (answer,) = clients.ask([observation_request(observation, actor=actor, explore=True)])
+        assert answer.error == "", answer.error
+        expected = local.act_on_observation(observation, -1, False, actor=actor, explore=True).q_values
+        np.testing.assert_allclose(answer.q_values, expected, rtol=1e-5, atol=1e-6)
+        assert not np.allclose(answer.q_values, greedy)
+        (plain,) = clients.ask([observation_request(observation, actor=actor)], resend=True)
+        np.testing.assert_allclose(plain.q_values, greedy, rtol=1e-5, atol=1e-6)
     clients.close()
 
 

@@ -131,6 +131,7 @@ LAUNCH_CHOICES = {
     ("env_node", "wait_for_mapper"): "the mapper starts beside it",
     ("env_node", "send_transitions"): "actors feed the trainer",
     ("env_node", "epsilon"): "an actor's fixed epsilon",
+    ("env_node", "noisy_exploration"): "actors explore under their own noisy-layer noise",
     ("explore_node", "mode"): "live mode",
     ("explore_node", "agent"): "live mode flies the frontier agent",
     ("explore_node", "global_planner"): "live mode's planner",
