@@ -15,10 +15,6 @@ from mav_explore_cli.processes import NodeProcess, ros2_run_path  # noqa: F401  
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-# Fast DDS over UDP loopback only: its shared-memory transport (2.14) can stop delivering to a live participant
-# after another process on the same segment is killed, which these tests do on purpose (eProsima/Fast-DDS #5469,
-# #5053); CI failed that way twice, discovery intact and no data.
-os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
 
 REPO = Path(__file__).resolve().parents[1]
 MAPS = REPO.parent / "shared" / "maps"
@@ -39,6 +35,20 @@ def wait_until(condition, timeout: float, what: str, spin_node, process: NodePro
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout} s waiting for {what}")
         rclpy.spin_once(spin_node, timeout_sec=0.05)
+
+
+def publish_until(publisher, message, condition, timeout: float, what: str, spin_node, every_s: float = 1.0):
+    """Publish `message` every `every_s` until `condition()`. Matching is one-sided for a while: this side may see
+    the peer's subscription before the peer has matched this publisher, and a sample sent then never reaches it
+    (the suite's round trips failed that way when discovery was slow)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        publisher.publish(message)
+        try:
+            return wait_until(condition, min(every_s, max(deadline - time.monotonic(), 0.0)), what, spin_node)
+        except AssertionError:
+            if time.monotonic() >= deadline:
+                raise AssertionError(f"timed out after {timeout} s waiting for {what}") from None
 
 
 @pytest.fixture(scope="session")

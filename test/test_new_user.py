@@ -172,7 +172,7 @@ def test_ctrl_c_of_a_mapper_under_traffic_prints_no_error(start_node, ros):
     mapper_node = start_node("mapper_node", ["-p", "world:=rooms:seed=3", "-p", "map_period:=0.05"])
     client = MapperClient(ros, timeout=120.0)
     try:
-        client.wait_ready()
+        client.reset()  # answered (sent again until it is): the mapper has matched this process's endpoints
         client.step(0)  # the node answers steps: it is spinning
         for _ in range(500):  # a burst, so that the node is stepping and publishing when the signal comes
             client.send(len(client._results) % 4)

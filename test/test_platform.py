@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import REPO, ros2_run_path, wait_until
+from conftest import REPO, publish_until, ros2_run_path, wait_until
 
 PEER = [sys.executable, str(Path(__file__).with_name("echo_peer.py"))]
 SILENT_MAPPER = [sys.executable, str(Path(__file__).with_name("silent_mapper.py"))]
@@ -217,8 +217,7 @@ def test_every_message_and_service_round_trips_through_another_process(start_nod
         wait_until(lambda: pub.get_subscription_count() and sub.get_publisher_count(), 20, f"{name} peers",
                    spin_node=ros)
         sent = filled(kind, rng)
-        pub.publish(sent)
-        wait_until(lambda: received, 10, f"{name} echo", spin_node=ros)
+        publish_until(pub, sent, lambda: received, 20, f"{name} echo", spin_node=ros)
         assert fields_equal(sent, received[0]), name
         ros.destroy_subscription(sub)
         ros.destroy_publisher(pub)
