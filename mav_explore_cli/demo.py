@@ -44,7 +44,7 @@ from mav_explore_mapper.ros_messages import occupancy_from_grid_message
 from mav_explore_mapper.worlds import make_world
 from mav_explore_missions.evaluation import SHARED_MAPS, run_episode
 from mav_explore_missions.interface import EXPLORE_ACTION, PAUSE_SERVICE
-from mav_explore_missions.mission import MissionConfig
+from mav_explore_missions.mission import MISSION_PLANNER, MissionConfig
 from mav_explore_rl import reports
 from mav_explore_rl.checkpoints import PolicyError
 
@@ -58,7 +58,8 @@ def add_parser(commands) -> None:
                         help="world spec (default: the Willow Garage floor plan from ../shared/maps)")
     parser.add_argument("--steps", type=int, default=MissionConfig.max_steps, help="the mission's step budget")
     parser.add_argument("--agent", choices=("dqn", "frontier", "random"), default="dqn")
-    parser.add_argument("--global-planner", choices=("none", "best-position", "frontier"), default="frontier")
+    parser.add_argument("--global-planner", choices=("none", "best-position", "frontier"),
+                        default=MISSION_PLANNER)
     parser.add_argument("--model", type=Path, help="the dqn agent's model.pt or the run folder of mav-explore train "
                         "holding it (default: the shipped model)")
     parser.add_argument("--seed", type=int, default=0,

@@ -39,7 +39,7 @@ from mav_explore_mapper.ros_transport import RosTransport
 from mav_explore_missions.agents import AGENTS, make_agent
 from mav_explore_missions.interface import EXPLORE_ACTION, MARKERS_TOPIC, PATH_TOPIC, PAUSE_SERVICE
 from mav_explore_missions.markers import mission_markers, path_message
-from mav_explore_missions.mission import Mission, MissionConfig
+from mav_explore_missions.mission import MISSION_PLANNER, Mission, MissionConfig
 from mav_explore_missions.ros_io import LiveMissionIO, RosMissionIO, ServerAgent
 from mav_explore_planning.planners import PLANNERS, make_planner, planning_clearance
 from mav_explore_rl.env_config import EnvConfig
@@ -63,7 +63,7 @@ class ExploreNode(Node):
         self.agent_name = declare(self, "agent", "dqn", f"local agent: {', '.join(AGENTS)} (dqn: policy_server_node)")
         self.policy_service = namespaced(declare(self, "policy_namespace", "",
                                                  "namespace of policy_server_node (agent dqn)"), GET_ACTION_SERVICE)
-        self.planner_name = declare(self, "global_planner", "frontier",
+        self.planner_name = declare(self, "global_planner", MISSION_PLANNER,
                                     f"global planner: none, {', '.join(PLANNERS)}")
         # the mission's settings but those each goal gives (a goal's max_steps 0: this node's)
         self.mission_settings = declare_settings(self, MissionConfig, skip=GOAL_SETTINGS)

@@ -29,6 +29,7 @@ from mav_explore_planning.planners import NO_REACHABLE_FRONTIER, ONLY_BLACKLISTE
 from mav_explore_ros.settings import check_settings, setting
 
 STEP_BUDGET, DISTANCE_BUDGET = "step_budget", "distance_budget"
+MISSION_PLANNER = "frontier"  # the global planner of a mission that names none (decision 0014)
 
 
 @dataclass(frozen=True)

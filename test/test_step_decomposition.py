@@ -69,8 +69,8 @@ def test_a_seeded_mission_decomposition_adds_up():
     check_adds_up(entry, decomposition, entry["steps"])
     planned = sum(last - first + 1 for first, last, _ in entry["planned_segments"])
     assert decomposition["planner"]["steps"] == planned > 0
-    # the handover waits at most stuck_steps (10) local idle steps before each plan
-    assert 0 < decomposition["handover_wait"] <= 10 * len(entry["planned_segments"])
+    # the handover waits at most stuck_steps local idle steps before each plan
+    assert 0 < decomposition["handover_wait"] <= MissionConfig().stuck_steps * len(entry["planned_segments"])
     assert 0 < decomposition["plans"] <= len(entry["planned_segments"])
     # a collision leaves the robot where it was: every collided step is a revisit
     assert decomposition["local"]["revisits"] + decomposition["planner"]["revisits"] >= entry["collisions"] > 0
