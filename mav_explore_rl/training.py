@@ -124,6 +124,16 @@ def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
+def _progress(*args, **options) -> tqdm:
+    """A tqdm bar built with Ctrl-C and SIGTERM held back until it is whole: _interrupt raising inside tqdm's
+    constructor left a half-built bar whose __del__ printed a traceback (a Ctrl-C at the final evaluation's start)."""
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        return tqdm(*args, **options)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)  # a signal that came meanwhile is handled here
+
+
 def newest_frames(observations: np.ndarray, channels: int) -> np.ndarray:
     """(N, channels, H, W): the newest frame of each stacked observation (its last `channels` channels)."""
     return observations[:, -channels:]
@@ -252,7 +262,7 @@ class Trainer:
         episodes = evaluation.eval_episodes(kinds, run.eval_worlds, run.eval_spawns)
         validation = evaluation.eval_episodes(kinds, run.validation_worlds, run.eval_spawns,
                                               base=evaluation.VALIDATION_SEED_BASE)
-        bar = tqdm(total=len(episodes) + len(validation), unit="episode", disable=not run.progress,
+        bar = _progress(total=len(episodes) + len(validation), unit="episode", disable=not run.progress,
                    dynamic_ncols=True, desc=f"{what} at step {self.learner.steps:,}")
         try:
             results = evaluation.run_episodes(evaluation.greedy_factory(self.learner), episodes, run.env_config,
@@ -286,7 +296,7 @@ class Trainer:
         channels = run.env_config.frame_channels
         env = _make_env(run.world, run.env_config)
         rng = np.random.default_rng(run.seed + 7_919)
-        bar = tqdm(total=run.demo_steps, unit="step", disable=not run.progress, dynamic_ncols=True,
+        bar = _progress(total=run.demo_steps, unit="step", disable=not run.progress, dynamic_ncols=True,
                    desc="demonstrations")
         steps, done = 0, True
         while steps < run.demo_steps:
@@ -308,7 +318,7 @@ class Trainer:
         self.learner.steps += steps
         c = self.config
         sync_every = max(1, c.target_update // c.train_freq)  # updates between syncs, as in training
-        for k in tqdm(range(run.demo_pretrain_updates), disable=not run.progress, dynamic_ncols=True,
+        for k in _progress(range(run.demo_pretrain_updates), disable=not run.progress, dynamic_ncols=True,
                       desc="pre-training on demonstrations"):
             batch = self.replay.sample(c.batch_size, self.learner.rng, beta=self.learner.beta(), pool=c.pool,
                                        centre=c.centre)
@@ -375,7 +385,7 @@ class Trainer:
         """The vector environments and the learner until --steps (a periodic evaluation and checkpoint on the
         way); a KeyboardInterrupt passes through, with the bar closed."""
         run, learner = self.run_config, self.learner
-        bar = tqdm(total=run.steps, initial=min(learner.steps, run.steps), unit="step", disable=not run.progress,
+        bar = _progress(total=run.steps, initial=min(learner.steps, run.steps), unit="step", disable=not run.progress,
                    dynamic_ncols=True, desc="training")
         try:
             observations, infos = envs.reset(seed=run.seed + learner.steps)
